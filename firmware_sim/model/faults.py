@@ -1,0 +1,435 @@
+"""Actuator and sensor fault profiles (eq. 9-12; the paper's Tables 1 and 2).
+
+A fault is a list of *segments*. Each segment acts on one channel (``fa1..fa4`` or ``fs1..fs6``)
+from its onset (inclusive) to its end (exclusive) and segments on one channel add up. Types:
+
+========================  =================================================================
+``bias``                  f = value
+``loe``                   f = -fraction * signal            (eq. 9 / eq. 11 with epsilon, rho)
+``stuck``                 f = -signal + value               (the output stays at ``value``)
+``stuck_hold``            f = -signal + signal(onset)       (frozen at its value at onset)
+``drift``                 f = rate * t  (time_origin = "run_start", as Table 2 prints it) or
+                          f = rate * (t - onset)            (time_origin = "onset", default)
+``weierstrass``           f = amplitude * W(t),  W(t) = sum_{k=0}^{5} 0.4^k cos(3^k pi t)
+``noise``                 f = mean + std * z_j, z_j ~ N(0, 1) drawn every ``hold_s`` seconds
+========================  =================================================================
+
+The *signal* of an actuator channel is the input it acts on (fa1 -> U2, fa2 -> U3, fa3 -> U4,
+fa4 -> U1, as the paper pairs them in Table 1); of a sensor channel, the true velocity it measures
+(fs1 -> phi_dot, ..., fs6 -> z_dot), so that y = x + f_s (eq. 16).
+
+Actuator faults have ``units``: ``"acceleration"`` adds f_a straight into rows x2, x4, x6, x12 of
+eq. 15, which is how the paper's scenarios are written; ``"input"`` adds it to the input,
+U_eff = U + f_a, which is the physical reading (FINDINGS section 1).
+
+Segments are packed into a float table that the compiled stepper evaluates every tick with
+:func:`eval_faults`. Noise samples come from per-segment random streams derived from the scenario
+seed, so a segment's samples depend only on (seed, segment index), never on chunking.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from firmware_sim.errors import ConfigError
+
+# ---- codes ------------------------------------------------------------------------------------
+KIND_CODES = {
+    "bias": 1,
+    "loe": 2,
+    "stuck": 3,
+    "stuck_hold": 4,
+    "drift": 5,
+    "weierstrass": 6,
+    "noise": 7,
+}
+REPLACING = {"loe", "stuck", "stuck_hold"}  # kinds that act on the signal; they may not overlap
+ACTUATOR_CHANNELS = ("fa1", "fa2", "fa3", "fa4")
+SENSOR_CHANNELS = ("fs1", "fs2", "fs3", "fs4", "fs5", "fs6")
+#: index into U = (U1, U2, U3, U4) of the input each actuator channel acts on
+FA_INPUT_INDEX = np.array([1, 2, 3, 0])
+UNITS = ("acceleration", "input")
+NEVER = 2.0**60  # "no end" as a tick count
+
+# packed table columns
+C_TARGET, C_CHAN, C_KIND, C_KON, C_KOFF, C_P1, C_P2, C_P3, C_UNITS, C_NOFF, C_NLEN = range(11)
+N_COLS = 11
+
+# parameters each kind takes: name -> (required, default)
+_KIND_PARAMS: dict[str, dict[str, tuple[bool, Any]]] = {
+    "bias": {"value": (True, None)},
+    "loe": {"fraction": (True, None)},
+    "stuck": {"value": (True, None)},
+    "stuck_hold": {},
+    "drift": {"rate": (True, None), "time_origin": (False, "onset")},
+    "weierstrass": {"amplitude": (True, None)},
+    "noise": {"mean": (False, 0.0), "std": (True, None), "hold_s": (True, None)},
+}
+_COMMON = {"channel", "type", "start_s", "end_s", "units", "note"}
+
+
+@dataclass(frozen=True)
+class FaultSegment:
+    """One fault segment on one channel, active for ``start_s <= t < end_s`` [s].
+
+    Attributes:
+        channel: ``fa1..fa4`` or ``fs1..fs6``.
+        kind: one of :data:`KIND_CODES`.
+        start_s, end_s: onset and end [s]; ``end_s`` may be ``inf``.
+        value: bias or stuck value (channel units: rad/s^2, m/s^2, N or N m for actuators;
+            rad/s or m/s for sensors).
+        fraction: loss of effectiveness epsilon or rho in [0, 1].
+        rate: drift rate (channel units per second).
+        time_origin: ``"onset"`` or ``"run_start"`` (drift only).
+        amplitude: Weierstrass amplitude.
+        mean, std, hold_s: Gaussian noise N(mean, std^2) held for ``hold_s`` seconds.
+        units: ``"acceleration"`` or ``"input"`` (actuator channels only).
+    """
+
+    channel: str
+    kind: str
+    start_s: float = 0.0
+    end_s: float = math.inf
+    value: float = 0.0
+    fraction: float = 0.0
+    rate: float = 0.0
+    time_origin: str = "onset"
+    amplitude: float = 0.0
+    mean: float = 0.0
+    std: float = 0.0
+    hold_s: float = 0.0
+    units: str = "acceleration"
+
+    @property
+    def is_actuator(self) -> bool:
+        return self.channel.startswith("fa")
+
+    @property
+    def channel_index(self) -> int:
+        return int(self.channel[2:]) - 1
+
+    def describe(self) -> str:
+        """One human-readable line, e.g. ``bias 5`` or ``noise N(0.05, 0.05^2) held 0.05 s``."""
+        k = self.kind
+        if k == "bias":
+            s = f"bias {self.value:g}"
+        elif k == "loe":
+            s = f"loss of effectiveness {self.fraction:g} (f = -{self.fraction:g} * signal)"
+        elif k == "stuck":
+            s = f"stuck at {self.value:g}"
+        elif k == "stuck_hold":
+            s = "stuck at its value at onset"
+        elif k == "drift":
+            origin = "t" if self.time_origin == "run_start" else "(t - onset)"
+            s = f"drift {self.rate:g} * {origin}"
+        elif k == "weierstrass":
+            s = f"{self.amplitude:g} * W(t)"
+        else:
+            s = f"noise N({self.mean:g}, {self.std:g}^2) held {self.hold_s:g} s"
+        if self.is_actuator:
+            s += f" [{self.units} units]"
+        return s
+
+
+def weierstrass(t: np.ndarray | float) -> np.ndarray | float:
+    """W(t) = sum_{k=0}^{5} 0.4^k cos(3^k pi t), the paper's section 5.2 (t in s)."""
+    return sum(0.4**k * np.cos(3.0**k * np.pi * np.asarray(t)) for k in range(6))
+
+
+def _number(v: Any, source: str, key: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ConfigError(source, key, f"got {v!r}", "a number")
+    if math.isnan(v):
+        raise ConfigError(source, key, "got NaN", "a number")
+    return float(v)
+
+
+def parse_segment(d: Any, source: str, key: str) -> FaultSegment:
+    """Build and validate one segment from its TOML table (``key`` is e.g. ``faults[3]``)."""
+    if not isinstance(d, dict):
+        raise ConfigError(source, key, f"got {type(d).__name__}", "a table")
+    for req in ("channel", "type"):
+        if req not in d:
+            raise ConfigError(source, f"{key}.{req}", "missing")
+    ch = d["channel"]
+    if ch not in ACTUATOR_CHANNELS + SENSOR_CHANNELS:
+        raise ConfigError(
+            source,
+            f"{key}.channel",
+            f"unknown channel {ch!r}",
+            "one of " + ", ".join(ACTUATOR_CHANNELS + SENSOR_CHANNELS),
+        )
+    kind = d["type"]
+    if kind not in KIND_CODES:
+        raise ConfigError(
+            source, f"{key}.type", f"unknown fault type {kind!r}", "one of " + ", ".join(KIND_CODES)
+        )
+    allowed = _COMMON | set(_KIND_PARAMS[kind])
+    for k in d:
+        if k not in allowed:
+            raise ConfigError(
+                source,
+                f"{key}.{k}",
+                f"unknown key for a {kind} fault",
+                "one of " + ", ".join(sorted(allowed)),
+            )
+    kw: dict[str, Any] = {"channel": ch, "kind": kind}
+    start = _number(d.get("start_s", 0.0), source, f"{key}.start_s")
+    end = _number(d.get("end_s", math.inf), source, f"{key}.end_s")
+    if start < 0 or math.isinf(start):
+        raise ConfigError(source, f"{key}.start_s", f"got {start}", "a finite time >= 0 s")
+    if not end > start:
+        raise ConfigError(
+            source,
+            f"{key}.end_s",
+            f"got {end} <= start_s {start}",
+            "end_s > start_s (omit it for no end)",
+        )
+    kw["start_s"], kw["end_s"] = start, end
+    for name, (required, default) in _KIND_PARAMS[kind].items():
+        if name not in d:
+            if required:
+                raise ConfigError(source, f"{key}.{name}", f"missing for a {kind} fault")
+            kw[name] = default
+            continue
+        if name == "time_origin":
+            if d[name] not in ("onset", "run_start"):
+                raise ConfigError(
+                    source, f"{key}.time_origin", f"got {d[name]!r}", '"onset" or "run_start"'
+                )
+            kw[name] = d[name]
+            continue
+        v = _number(d[name], source, f"{key}.{name}")
+        if math.isinf(v):
+            raise ConfigError(source, f"{key}.{name}", f"got {v}", "a finite number")
+        kw[name] = v
+    if kind == "loe" and not 0.0 <= kw["fraction"] <= 1.0:
+        raise ConfigError(source, f"{key}.fraction", f"got {kw['fraction']}", "a value in [0, 1]")
+    if kind == "noise":
+        if kw["std"] < 0:
+            raise ConfigError(source, f"{key}.std", f"got {kw['std']}", "a value >= 0")
+        if kw["hold_s"] <= 0:
+            raise ConfigError(source, f"{key}.hold_s", f"got {kw['hold_s']}", "a period > 0 s")
+    if "units" in d:
+        if not ch.startswith("fa"):
+            raise ConfigError(
+                source,
+                f"{key}.units",
+                "units apply to actuator channels only",
+                "no units key on a sensor channel",
+            )
+        if d["units"] not in UNITS:
+            raise ConfigError(
+                source, f"{key}.units", f"got {d['units']!r}", '"acceleration" or "input"'
+            )
+        kw["units"] = d["units"]
+    return FaultSegment(**kw)
+
+
+def check_overlaps(segments: list[FaultSegment], source: str) -> None:
+    """Refuse two signal-replacing segments (loe, stuck, stuck_hold) overlapping on a channel.
+
+    Additive segments (bias, drift, weierstrass, noise) compose freely with anything; two
+    replacing ones at once would make the result depend on their order, so that is an error.
+    """
+    for i, a in enumerate(segments):
+        if a.kind not in REPLACING:
+            continue
+        for j in range(i + 1, len(segments)):
+            b = segments[j]
+            if b.kind in REPLACING and b.channel == a.channel:
+                if a.start_s < b.end_s and b.start_s < a.end_s:
+                    raise ConfigError(
+                        source,
+                        f"faults[{j}]",
+                        f"{b.kind} on {b.channel} over [{b.start_s}, {b.end_s}) overlaps "
+                        f"faults[{i}] ({a.kind} over [{a.start_s}, {a.end_s}))",
+                        "at most one of loe/stuck/stuck_hold active per channel at a time",
+                    )
+    for i, a in enumerate(segments):
+        if a.is_actuator and a.kind in REPLACING:
+            for j, b in enumerate(segments):
+                if b.channel == a.channel and b.units != a.units and b.kind in REPLACING:
+                    raise ConfigError(
+                        source,
+                        f"faults[{j}].units",
+                        f"mixes units with faults[{i}] on {a.channel}",
+                        "one unit system per channel",
+                    )
+
+
+class FaultSchedule:
+    """Segments packed for the compiled stepper, plus their per-segment noise streams.
+
+    Args:
+        segments: the fault segments (any order).
+        dt: the tick [s]; onsets and ends are rounded to whole ticks.
+        seed: scenario seed; actuator and sensor noise streams are derived from it.
+    """
+
+    ACT_NOISE_STREAM = 1
+    SENS_NOISE_STREAM = 2
+    BLOCK = 4096  # noise samples are drawn in fixed blocks so chunking never changes them
+
+    def __init__(self, segments: list[FaultSegment], dt: float, seed: int) -> None:
+        self.segments = list(segments)
+        self.dt = dt
+        self.seed = int(seed)
+        n = len(self.segments)
+        self.table = np.zeros((max(n, 1), N_COLS))
+        self._rngs: list[np.random.Generator | None] = []
+        self._noise: list[np.ndarray] = []
+        for i, s in enumerate(self.segments):
+            row = self.table[i]
+            row[C_TARGET] = 0.0 if s.is_actuator else 1.0
+            row[C_CHAN] = s.channel_index
+            row[C_KIND] = KIND_CODES[s.kind]
+            row[C_KON] = round(s.start_s / dt)
+            row[C_KOFF] = NEVER if math.isinf(s.end_s) else round(s.end_s / dt)
+            if s.kind in ("bias", "stuck"):
+                row[C_P1] = s.value
+            elif s.kind == "loe":
+                row[C_P1] = s.fraction
+            elif s.kind == "drift":
+                row[C_P1] = s.rate
+                row[C_P2] = 1.0 if s.time_origin == "run_start" else 0.0
+            elif s.kind == "weierstrass":
+                row[C_P1] = s.amplitude
+            elif s.kind == "noise":
+                row[C_P1], row[C_P2], row[C_P3] = s.mean, s.std, s.hold_s
+            row[C_UNITS] = 1.0 if s.units == "input" else 0.0
+            if s.kind == "noise":
+                stream = self.ACT_NOISE_STREAM if s.is_actuator else self.SENS_NOISE_STREAM
+                ss = np.random.SeedSequence(entropy=self.seed, spawn_key=(stream, i))
+                self._rngs.append(np.random.Generator(np.random.PCG64(ss)))
+            else:
+                self._rngs.append(None)
+            self._noise.append(np.zeros(0))
+        if n == 0:
+            self.table[0, C_KIND] = 0.0  # an empty row: evaluated as nothing
+        self.n = n
+        self.noise_buf = np.zeros(1)
+        self.hold_value = np.zeros(max(n, 1))  # stuck_hold values, captured at onset
+        self.hold_set = np.zeros(max(n, 1), dtype=np.bool_)
+        self._covered_k = -1
+
+    def ensure_noise(self, k_end: int) -> None:
+        """Make sure noise samples exist for every tick below ``k_end`` (grows in fixed blocks)."""
+        if k_end <= self._covered_k or self.n == 0:
+            return
+        grew = False
+        for i, s in enumerate(self.segments):
+            rng = self._rngs[i]
+            if rng is None:
+                continue
+            k_last = min(k_end, int(self.table[i, C_KOFF])) - int(self.table[i, C_KON])
+            need = int(math.floor(max(k_last, 0) * self.dt / s.hold_s + 1e-9)) + 1
+            have = self._noise[i].size
+            if need > have:
+                nblocks = -(-(need - have) // self.BLOCK)
+                extra = rng.standard_normal(nblocks * self.BLOCK)
+                self._noise[i] = np.concatenate([self._noise[i], extra])
+                grew = True
+        if grew or self.noise_buf.size == 1:
+            offs = 0
+            parts = []
+            for i in range(self.n):
+                self.table[i, C_NOFF] = offs
+                self.table[i, C_NLEN] = self._noise[i].size
+                offs += self._noise[i].size
+                parts.append(self._noise[i])
+            self.noise_buf = np.concatenate([*parts, np.zeros(1)])
+        self._covered_k = k_end
+
+
+@njit(cache=True)
+def weierstrass_nb(t: float) -> float:
+    """Compiled W(t); same formula as :func:`weierstrass`."""
+    s = 0.0
+    a = 1.0
+    b = math.pi
+    for _ in range(6):
+        s += a * math.cos(b * t)
+        a *= 0.4
+        b *= 3.0
+    return s
+
+
+@njit(cache=True)
+def eval_faults(
+    k: int,
+    dt: float,
+    table: np.ndarray,
+    noise_buf: np.ndarray,
+    hold_value: np.ndarray,
+    hold_set: np.ndarray,
+    U: np.ndarray,
+    x: np.ndarray,
+    fa_acc: np.ndarray,
+    fa_inp: np.ndarray,
+    f_s: np.ndarray,
+    which: int,
+) -> None:
+    """Evaluate the active segments at tick k (t = k dt).
+
+    ``which`` = 0 evaluates actuator channels (signals from the applied inputs U; results added
+    to ``fa_acc`` (acceleration units) or ``fa_inp`` (input units), both length 4, zeroed here);
+    ``which`` = 1 evaluates sensor channels (signals from the true velocities in x; result in
+    ``f_s`` (6), zeroed here). The two calls are separate because sensors are read before the
+    controller computes U, and actuator faults act after it.
+    """
+    if which == 0:
+        for j in range(4):
+            fa_acc[j] = 0.0
+            fa_inp[j] = 0.0
+    else:
+        for j in range(6):
+            f_s[j] = 0.0
+    t = k * dt
+    for i in range(table.shape[0]):
+        row = table[i]
+        kind = int(row[C_KIND])
+        if kind == 0 or int(row[C_TARGET]) != which:
+            continue
+        kon = row[C_KON]
+        if k < kon or k >= row[C_KOFF]:
+            continue
+        ch = int(row[C_CHAN])
+        if which == 0:
+            idx = 1 if ch == 0 else (2 if ch == 1 else (3 if ch == 2 else 0))
+            sig = U[idx]
+        else:
+            sig = x[2 * ch + 1]
+        p1 = row[C_P1]
+        if kind == 1:
+            f = p1
+        elif kind == 2:
+            f = -p1 * sig
+        elif kind == 3:
+            f = -sig + p1
+        elif kind == 4:
+            if not hold_set[i]:
+                hold_value[i] = sig
+                hold_set[i] = True
+            f = -sig + hold_value[i]
+        elif kind == 5:
+            f = p1 * t if row[C_P2] > 0.5 else p1 * (k - kon) * dt
+        elif kind == 6:
+            f = p1 * weierstrass_nb(t)
+        else:
+            j = int(math.floor((k - kon) * dt / row[C_P3] + 1e-9))
+            if j >= row[C_NLEN]:
+                j = int(row[C_NLEN]) - 1  # never reached: ensure_noise covers the chunk
+            f = p1 + row[C_P2] * noise_buf[int(row[C_NOFF]) + j]
+        if which == 0:
+            if row[C_UNITS] > 0.5:
+                fa_inp[ch] += f
+            else:
+                fa_acc[ch] += f
+        else:
+            f_s[ch] += f
