@@ -1,0 +1,328 @@
+"""Adaptive backstepping sliding-mode controller (ABSMC), eq. 32-53, corrected.
+
+Derived again from eq. 15 for each of the six second-order subsystems (p, v) = (phi, phi_dot),
+(theta, theta_dot), (psi, psi_dot), (x, x_dot), (y, y_dot), (z, z_dot) with
+``v_dot = f0(x) + b u + f_a + d`` (``f0`` = eq. 15 with zero input; docs/paper-notes.md):
+
+* integral sliding surface (eq. 38): ``e1 = p - p_d``, ``s1 = e1 + k1 int(e1)``;
+* virtual control with nonlinear damping (eq. 41): ``alpha1 = p_d' - k1 e1 - A1 s1 - alpha_s1``,
+  ``alpha_s1 = k_s sgn(s1)``;
+* second surface on the *fault-corrected* velocity ``v_c = y_v - f_hat_s`` (eq. 46 corrected):
+  ``s2 = v_c - alpha1`` (identical in value to the paper's ``y_v - (alpha1 + f_hat_s)``);
+* desired acceleration (eq. 48 with the missing ``alpha_s1`` derivative restored):
+  ``a = alpha1' - s1 - A2 s2 - Gamma_hat sgn(s2)``, where ``alpha1' = p_d'' - k1 e1' - A1 s1'
+  - k_s sgn'(s1) s1'`` and ``e1' = v_c - p_d'``;
+* adaptive switching gain (eq. 36) with leakage and a bound:
+  ``Gamma_hat' = beta |s2| - sigma Gamma_hat``, clipped to [0, Gamma_max];
+* smooth sign (eq. 53): ``sgn(s) = s / (|s| + delta)``.
+
+The ``absmc-paper`` variant builds the surface derivatives on the raw measurement
+(``e1' = y_v - p_d'``) and subtracts ``d/dt f_hat_s`` as eq. 48 prints; ``absmc-nofe`` is ``absmc``
+with every fault estimate set to zero.
+
+Inner loop (eq. 32a-c corrected, FINDINGS section 2): ``U_{2,3,4} = (a - f0_row - f_hat_a) / b``.
+Outer loop: U1 first (eq. 32f corrected: ``m / (cos x1 cos x3)``, ``- f_hat_a4``), then the
+thrust-direction commands of eq. 32d-e become desired roll and pitch by the nonholonomic
+constraints (eq. 5), whose first and second derivatives come from a second-order command filter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from firmware_sim.errors import ConfigError
+from firmware_sim.model.airframe import P_M
+from firmware_sim.model.dynamics import xdot
+
+AXES = ("phi", "theta", "psi", "x", "y", "z")
+# per-axis gain layout in the parameter vector
+G_K, G_A1, G_A2, G_KS, G_BETA, G_SIGMA, G_GMAX, G_DELTA = range(8)
+N_AXIS_GAINS = 8
+# global entries after the 6 x 8 axis gains
+P_VARIANT = 48  # 0 absmc, 1 absmc-paper, 2 absmc-nofe
+P_WN = 49  # command-filter natural frequency [rad/s]
+P_ZETA = 50
+P_TILT = 51  # tilt limit on phi_d, theta_d [rad]
+P_VEL_SRC = 52  # 0: y_v - f_hat_s, 1: the observer's x_hat
+N_PARAMS = 53
+# state layout
+S_INT = 0  # integral of e1, 6
+S_GAMMA = 6  # Gamma_hat, 6
+S_FILT = 12  # phi_c, phi_c', theta_c, theta_c'
+S_INIT = 16
+N_STATE = 17
+
+VARIANTS = {"absmc": 0, "absmc-paper": 1, "absmc-nofe": 2}
+
+#: default gains (k1, A1, A2, k_s, beta, sigma, Gamma_max, delta) per axis. Chosen by us: the
+#: paper gives none (FINDINGS section 4); see docs/paper-notes.md.
+DEFAULT_GAINS: dict[str, tuple[float, ...]] = {
+    "phi": (2.0, 15.0, 15.0, 0.0, 0.5, 0.01, 20.0, 0.05),
+    "theta": (2.0, 15.0, 15.0, 0.0, 0.5, 0.01, 20.0, 0.05),
+    "psi": (0.5, 5.0, 8.0, 0.0, 0.2, 0.01, 5.0, 0.1),
+    "x": (0.3, 2.0, 3.0, 0.0, 0.2, 0.01, 3.0, 0.1),
+    "y": (0.3, 2.0, 3.0, 0.0, 0.2, 0.01, 3.0, 0.1),
+    "z": (0.5, 3.0, 5.0, 0.0, 0.2, 0.01, 5.0, 0.1),
+}
+GAIN_NAMES = ("k", "A1", "A2", "k_s", "beta", "sigma", "Gamma_max", "delta")
+
+
+@dataclass
+class AbsmcConfig:
+    """ABSMC settings. Gains per axis as in :data:`DEFAULT_GAINS` (units: 1/s for k and A's,
+    axis acceleration units for k_s, Gamma_max; beta per axis velocity unit)."""
+
+    variant: str = "absmc"
+    gains: dict[str, tuple[float, ...]] = field(default_factory=lambda: dict(DEFAULT_GAINS))
+    filter_wn: float = 20.0
+    filter_zeta: float = 1.0
+    tilt_max: float = 0.6
+    velocity_source: str = "corrected"  # or "observer"
+
+    @classmethod
+    def from_dict(cls, variant: str, gains: dict, source: str) -> AbsmcConfig:
+        """Parse a scenario's ``[controller.gains]`` table: ``<axis> = {k = .., A1 = .., ...}``,
+        plus ``filter_wn``, ``filter_zeta``, ``tilt_max``, ``velocity_source``."""
+        cfg = cls(variant=variant)
+        g = dict(DEFAULT_GAINS)
+        for key, val in gains.items():
+            path = f"controller.gains.{key}"
+            if key in AXES:
+                if not isinstance(val, dict):
+                    raise ConfigError(source, path, f"got {val!r}", "a table of gains")
+                vals = list(g[key])
+                for gk, gv in val.items():
+                    if gk not in GAIN_NAMES:
+                        raise ConfigError(
+                            source,
+                            f"{path}.{gk}",
+                            "unknown gain",
+                            "one of " + ", ".join(GAIN_NAMES),
+                        )
+                    if isinstance(gv, bool) or not isinstance(gv, int | float) or not gv >= 0:
+                        raise ConfigError(source, f"{path}.{gk}", f"got {gv!r}", "a number >= 0")
+                    vals[GAIN_NAMES.index(gk)] = float(gv)
+                if vals[G_DELTA] <= 0:
+                    raise ConfigError(source, f"{path}.delta", "got 0", "a value > 0")
+                g[key] = tuple(vals)
+            elif key in ("filter_wn", "filter_zeta", "tilt_max"):
+                if isinstance(val, bool) or not isinstance(val, int | float) or not val > 0:
+                    raise ConfigError(source, path, f"got {val!r}", "a number > 0")
+                if key == "tilt_max" and val >= math.pi / 2:
+                    raise ConfigError(source, path, f"got {val}", "a tilt below pi/2 rad")
+                setattr(cfg, key, float(val))
+            elif key == "velocity_source":
+                if val not in ("corrected", "observer"):
+                    raise ConfigError(source, path, f"got {val!r}", '"corrected" or "observer"')
+                cfg.velocity_source = val
+            else:
+                raise ConfigError(
+                    source,
+                    path,
+                    "unknown key",
+                    "an axis (" + ", ".join(AXES) + "), filter_wn, filter_zeta, "
+                    "tilt_max or velocity_source",
+                )
+        cfg.gains = g
+        return cfg
+
+    def pack(self) -> np.ndarray:
+        p = np.zeros(N_PARAMS)
+        for a, name in enumerate(AXES):
+            p[a * N_AXIS_GAINS : (a + 1) * N_AXIS_GAINS] = self.gains[name]
+        p[P_VARIANT] = VARIANTS[self.variant]
+        p[P_WN] = self.filter_wn
+        p[P_ZETA] = self.filter_zeta
+        p[P_TILT] = self.tilt_max
+        p[P_VEL_SRC] = 1.0 if self.velocity_source == "observer" else 0.0
+        return p
+
+
+@njit(cache=True)
+def sgn(s: float, delta: float) -> float:
+    """Smooth sign of eq. 53."""
+    return s / (abs(s) + delta)
+
+
+@njit(cache=True)
+def dsgn(s: float, delta: float) -> float:
+    """Derivative of :func:`sgn` with respect to s."""
+    a = abs(s) + delta
+    return delta / (a * a)
+
+
+@njit(cache=True)
+def axis_law(
+    a: int,
+    p: float,
+    v_c: float,
+    v_raw: float,
+    pd: float,
+    pd1: float,
+    pd2: float,
+    fs_dot: float,
+    params: np.ndarray,
+    state: np.ndarray,
+    dt: float,
+    variant: int,
+    out: np.ndarray,
+) -> float:
+    """Backstepping + sliding mode for one axis; returns the desired acceleration of the axis.
+
+    Writes s1, s2 to ``out[3 + 2a]``, ``out[4 + 2a]`` and Gamma_hat to ``out[15 + a]``, and
+    advances this axis's integral and adaptive-gain states by dt.
+    """
+    g = params[a * N_AXIS_GAINS : (a + 1) * N_AXIS_GAINS]
+    k1 = g[G_K]
+    A1 = g[G_A1]
+    A2 = g[G_A2]
+    ks = g[G_KS]
+    delta = g[G_DELTA]
+    e1 = p - pd
+    s1 = e1 + k1 * state[S_INT + a]
+    v_e = v_raw if variant == 1 else v_c
+    e1d = v_e - pd1
+    s1d = e1d + k1 * e1
+    alpha1 = pd1 - k1 * e1 - A1 * s1 - ks * sgn(s1, delta)
+    s2 = v_c - alpha1
+    alpha1d = pd2 - k1 * e1d - A1 * s1d - ks * dsgn(s1, delta) * s1d
+    gam = state[S_GAMMA + a]
+    acc = alpha1d - s1 - A2 * s2 - gam * sgn(s2, delta)
+    if variant == 1:
+        acc -= fs_dot
+    # states
+    state[S_INT + a] += e1 * dt
+    gam += dt * (g[G_BETA] * abs(s2) - g[G_SIGMA] * gam)
+    state[S_GAMMA + a] = min(max(gam, 0.0), g[G_GMAX])
+    out[3 + 2 * a] = s1
+    out[4 + 2 * a] = s2
+    out[15 + a] = state[S_GAMMA + a]
+    return acc
+
+
+@njit(cache=True)
+def absmc_step(
+    dt: float,
+    y: np.ndarray,
+    est: np.ndarray,
+    ref: np.ndarray,
+    P_nom: np.ndarray,
+    om_prev: float,
+    params: np.ndarray,
+    state: np.ndarray,
+    U: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """One ABSMC tick: commanded U = (U1 [N], U2 [N], U3 [N], U4 [N m]) into ``U``.
+
+    ``y`` measurement (eq. 16), ``est`` observer output (see observer_hook), ``ref`` packed
+    reference row, ``om_prev`` Omega bar of the previous tick [rad/s].
+    """
+    variant = int(params[P_VARIANT])
+    use_fe = variant != 2
+    # corrected state: positions and angles are measured without sensor fault
+    xc = np.empty(12)
+    vraw = np.empty(6)
+    fsd = np.zeros(6)
+    for j in range(6):
+        xc[2 * j] = y[2 * j]
+        vraw[j] = y[2 * j + 1]
+        if use_fe:
+            if params[P_VEL_SRC] > 0.5:
+                xc[2 * j + 1] = est[2 * j + 1]
+            else:
+                xc[2 * j + 1] = y[2 * j + 1] - est[16 + j]
+            fsd[j] = est[26 + j]
+        else:
+            xc[2 * j + 1] = y[2 * j + 1]
+    fa = np.zeros(4)
+    if use_fe:
+        for j in range(4):
+            fa[j] = est[12 + j]
+    # drift terms of eq. 15 (zero input): f0[1], f0[3], f0[5] = Phi_1..3; f0[7,9,11] = drag (- g)
+    f0 = np.empty(12)
+    zero4 = np.zeros(4)
+    zero6 = np.zeros(6)
+    xdot(xc, zero4, om_prev, zero6, P_nom, f0)
+    m = P_nom[P_M]
+    b1 = P_nom[29]
+    b2 = P_nom[30]
+    b3 = P_nom[31]
+
+    # initialise the command filter at the current attitude on the first tick
+    if state[S_INIT] < 0.5:
+        state[S_FILT] = y[0]
+        state[S_FILT + 1] = 0.0
+        state[S_FILT + 2] = y[2]
+        state[S_FILT + 3] = 0.0
+        state[S_INIT] = 1.0
+
+    # ---- outer loop: z first (U1), then x and y (eq. 32d-f corrected) ----
+    az = axis_law(
+        5, xc[10], xc[11], vraw[5], ref[2], ref[5], ref[8], fsd[5], params, state, dt, variant, out
+    )
+    ax = axis_law(
+        3, xc[6], xc[7], vraw[3], ref[0], ref[3], ref[6], fsd[3], params, state, dt, variant, out
+    )
+    ay = axis_law(
+        4, xc[8], xc[9], vraw[4], ref[1], ref[4], ref[7], fsd[4], params, state, dt, variant, out
+    )
+    Fx = ax - f0[7]
+    Fy = ay - f0[9]
+    Fz = az - f0[11] - fa[3]
+    if Fz < 0.1 * P_nom[1]:
+        Fz = 0.1 * P_nom[1]  # never command a thrust vector pointing down
+    cc = math.cos(y[0]) * math.cos(y[2])
+    if cc < 0.2:
+        cc = 0.2
+    U[0] = m * Fz / cc
+    # eq. 5: desired roll and pitch from the thrust direction
+    psi = y[4]
+    cp = math.cos(psi)
+    sp = math.sin(psi)
+    nrm = math.sqrt(Fx * Fx + Fy * Fy + Fz * Fz)
+    tilt = params[P_TILT]
+    th_d = math.atan2(Fx * cp + Fy * sp, Fz)
+    sphi = (Fx * sp - Fy * cp) / nrm
+    ph_d = math.asin(min(max(sphi, -1.0), 1.0))
+    th_d = min(max(th_d, -tilt), tilt)
+    ph_d = min(max(ph_d, -tilt), tilt)
+
+    # ---- command filter: phi_c, theta_c with derivatives ----
+    wn = params[P_WN]
+    z2 = 2.0 * params[P_ZETA] * wn
+    phc = state[S_FILT]
+    phc1 = state[S_FILT + 1]
+    thc = state[S_FILT + 2]
+    thc1 = state[S_FILT + 3]
+    phc2 = wn * wn * (ph_d - phc) - z2 * phc1
+    thc2 = wn * wn * (th_d - thc) - z2 * thc1
+
+    # ---- inner loop (eq. 32a-c corrected) ----
+    aphi = axis_law(
+        0, xc[0], xc[1], vraw[0], phc, phc1, phc2, fsd[0], params, state, dt, variant, out
+    )
+    ath = axis_law(
+        1, xc[2], xc[3], vraw[1], thc, thc1, thc2, fsd[1], params, state, dt, variant, out
+    )
+    apsi = axis_law(
+        2, xc[4], xc[5], vraw[2], ref[15], ref[16], ref[17], fsd[2], params, state, dt, variant, out
+    )
+    U[1] = (aphi - f0[1] - fa[0]) / b1
+    U[2] = (ath - f0[3] - fa[1]) / b2
+    U[3] = (apsi - f0[5] - fa[2]) / b3
+
+    # advance the command filter (semi-implicit Euler)
+    phc1 += dt * phc2
+    thc1 += dt * thc2
+    state[S_FILT + 1] = phc1
+    state[S_FILT + 3] = thc1
+    state[S_FILT] = phc + dt * phc1
+    state[S_FILT + 2] = thc + dt * thc1
+    out[0] = phc
+    out[1] = thc
+    out[2] = ref[15]

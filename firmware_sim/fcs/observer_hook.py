@@ -1,0 +1,39 @@
+"""Observer dispatch for the compiled tick.
+
+``est`` (length :data:`N_EST`) is what every controller reads:
+``[x_hat (12), f_hat_a (4), f_hat_s (6), d/dt f_hat_a (4), d/dt f_hat_s (6)]``.
+
+Codes: 0 = none (x_hat is the raw measurement y, fault estimates zero); 1 = the NUIO (eq. 19).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+N_EST = 32
+OBS_NONE = 0
+OBS_NUIO = 1
+
+
+@njit(cache=True)
+def observer_step(
+    code: int,
+    y: np.ndarray,
+    u_prev: np.ndarray,
+    om_prev: float,
+    P_nom: np.ndarray,
+    state: np.ndarray,
+    mats: np.ndarray,
+    est: np.ndarray,
+) -> None:
+    """Advance the observer to this tick and write its estimate vector ``est``.
+
+    ``u_prev`` and ``om_prev`` are the inputs applied over the previous tick; ``state`` is the
+    observer's own per-vehicle state; ``mats`` its constant matrices, packed.
+    """
+    if code == OBS_NONE:
+        for j in range(12):
+            est[j] = y[j]
+        for j in range(12, est.shape[0]):
+            est[j] = 0.0

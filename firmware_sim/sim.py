@@ -1,0 +1,345 @@
+"""The deterministic closed-loop stepper: one code path for 1 and N vehicles.
+
+:class:`Simulation` owns every array of the run (state, wind, faults, observer and controller
+state, logs) with a leading batch axis, and advances them in chunks through the compiled tick of
+:mod:`firmware_sim.kernel`. The real-time vehicle calls :meth:`Simulation.advance` with one tick at
+a time; batch runs use chunks of :data:`CHUNK` ticks. Both give bit-identical numbers.
+
+Random streams: every vehicle has its own seed; from it, independent streams are derived with
+:class:`numpy.random.SeedSequence` spawn keys: 0 wind, (1, j) actuator-noise segment j, (2, j)
+sensor-noise segment j, 3 measurement noise. Each stream is consumed in a fixed order that does
+not depend on the chunk length.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_sim import kernel as K
+from firmware_sim.fcs import absmc
+from firmware_sim.fcs.control import CTRL_ABSMC, CTRL_CONSTANT, N_CTRL_OUT
+from firmware_sim.fcs.observer_hook import N_EST, OBS_NONE
+from firmware_sim.fcs.reference import REF_SIZE
+from firmware_sim.model.dynamics import STATE_NAMES
+from firmware_sim.model.faults import N_COLS, FaultSchedule
+from firmware_sim.scenario import Scenario
+
+CHUNK = 1000
+WIND_STREAM, MEAS_STREAM = 0, 3
+#: below this many vehicles the serial kernel is used (thread start-up costs more than it saves)
+PARALLEL_MIN_N = 8
+
+InputFn = Callable[[float, np.ndarray], np.ndarray]
+
+
+def stream(seed: int, *key: int) -> np.random.Generator:
+    """The random stream ``key`` of a run with this seed (PCG64, SeedSequence spawn key)."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(entropy=seed, spawn_key=key)))
+
+
+@dataclass
+class SimResult:
+    """What a run produced. Logged arrays have shape (N, T, ...) with T logged ticks."""
+
+    scenario: Scenario
+    seeds: list[int]
+    dt: float
+    log: np.ndarray
+    metrics: np.ndarray
+    diverged_at_s: list[float | None]
+    wall_s: float
+    ticks: int
+
+    def field(self, name: str) -> np.ndarray:
+        """A logged field by name (see ``kernel.LOG_FIELDS``): t, x, y, fa, fs, u_cmd, u, omega,
+        gust, d0, est, ref, ctrl, sat."""
+        a = self.log[:, :, K.LOG_SLICES[name]]
+        return a[..., 0] if a.shape[-1] == 1 else a
+
+    def rmse(self, i: int = 0) -> dict[str, float]:
+        """Tracking RMSE of vehicle i: phi, theta [rad] against the controller's desired angles,
+        psi [rad], x, y, z [m] against the reference (Table 3's quantities)."""
+        m = self.metrics[i]
+        n = max(m[K.M_COUNT], 1.0)
+        names = ("phi", "theta", "psi", "x", "y", "z")
+        return {nm: math.sqrt(m[K.M_TRACK + j] / n) for j, nm in enumerate(names)}
+
+    def fe_rmse(self, i: int = 0, lumped: bool = False) -> dict[str, float]:
+        """Fault-estimation RMSE per channel against the injected fault, or (``lumped``) against
+        fault + disturbance in the same channel."""
+        m = self.metrics[i]
+        n = max(m[K.M_COUNT], 1.0)
+        base = K.M_FE_LUMPED if lumped else K.M_FE
+        names = [f"fa{j + 1}" for j in range(4)] + [f"fs{j + 1}" for j in range(6)]
+        return {nm: math.sqrt(m[base + j] / n) for j, nm in enumerate(names)}
+
+    def disturbance_rms(self, i: int = 0) -> dict[str, float]:
+        """RMS of each channel of d0 (eq. 6) over the logged ticks [rad/s^2, m/s^2]."""
+        d0 = self.field("d0")[i]
+        d0 = d0[np.isfinite(d0).all(axis=1)]
+        names = ("d_phi", "d_theta", "d_psi", "d_x", "d_y", "d_z")
+        return {nm: float(np.sqrt(np.mean(d0[:, j] ** 2))) for j, nm in enumerate(names)}
+
+
+def open_loop_disturbance_rms(scenario: Scenario, seed: int | None = None) -> dict[str, float]:
+    """RMS of each d0 channel (eq. 6) of the scenario's wind over its duration, for a vehicle
+    holding level hover at yaw 0 (what ``quadftc scenario check`` prints) [rad/s^2, m/s^2]."""
+    from firmware_sim.model.wind import wind_disturbance
+
+    sc = scenario
+    w = sc.wind.build(sc.truth, sc.wind.sample_period_s)
+    n = max(round(sc.duration_s / sc.wind.sample_period_s), 1)
+    rng = stream(sc.seed if seed is None else seed, WIND_STREAM)
+    gusts = w.simulate(rng, n) if w.n else np.zeros((n, 6))
+    P = sc.truth.pack()
+    x = np.zeros(12)
+    d0 = np.zeros(6)
+    acc = np.zeros(6)
+    for g in gusts:
+        wind_disturbance(np.ascontiguousarray(g), w.mean_wind, w.direction_rad, x, P, d0)
+        acc += d0 * d0
+    names = ("d_phi", "d_theta", "d_psi", "d_x", "d_y", "d_z")
+    return {nm: float(np.sqrt(acc[j] / n)) for j, nm in enumerate(names)}
+
+
+class Simulation:
+    """A batch of N independent vehicles flying one scenario with N seeds.
+
+    Args:
+        scenario: the validated scenario.
+        seeds: one seed per vehicle (default: the scenario's seed).
+        input_fn: optional Python function ``(t [s], x (N, 12)) -> U (N, 4)`` giving the commanded
+            inputs each tick from the *true* state (slow path, one kernel call per tick; meant
+            for tests and open-loop studies: compiled controllers see the measurements).
+            Without it and without a compiled controller, the inputs are held at hover trim.
+        controller: ``absmc``, ``absmc-paper``, ``absmc-nofe``, ``pid`` or ``trim`` (default:
+            the scenario's); ignored when ``input_fn`` is given.
+        log_every: log one tick in this many (0: no log, metrics only).
+        parallel: use the multi-core kernel (default: when N >= PARALLEL_MIN_N).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        seeds: Sequence[int] | None = None,
+        *,
+        input_fn: InputFn | None = None,
+        controller: str | None = None,
+        log_every: int = 1,
+        parallel: bool | None = None,
+    ) -> None:
+        self.scenario = sc = scenario
+        self.seeds = [sc.seed] if seeds is None else [int(s) for s in seeds]
+        if not self.seeds:
+            raise ValueError("seeds: expected at least one seed")
+        N = self.N = len(self.seeds)
+        self.dt = sc.dt_s
+        self.k = 0
+        self.n_steps = sc.n_steps
+        self.input_fn = input_fn
+        self.parallel = (N >= PARALLEL_MIN_N) if parallel is None else parallel
+        self._kernel = K.run_chunk_parallel if self.parallel else K.run_chunk
+
+        # initial state at the reference's start point, at rest
+        r0 = sc.reference.evaluate_packed(np.array([0.0]))[0]
+        pos = sc.initial_position if sc.initial_position is not None else tuple(r0[0:3])
+        yaw = sc.initial_yaw if sc.initial_yaw is not None else float(r0[15])
+        x0 = np.zeros(12)
+        x0[6], x0[8], x0[10], x0[4] = pos[0], pos[1], pos[2], yaw
+        self.x = np.tile(x0, (N, 1))
+        self.Pt = np.tile(sc.truth.pack(), (N, 1))
+        self.Pn = np.tile(sc.airframe.pack(), (N, 1))
+
+        # wind: one model, one stream per vehicle
+        self.wind = sc.wind.build(sc.truth, sc.wind.sample_period_s)
+        self.wind_every = max(1, round(sc.wind.sample_period_s / sc.dt_s))
+        nw = self.wind.n
+        self._wind_rng = [stream(s, WIND_STREAM) for s in self.seeds]
+        self.wind_s = np.zeros((N, nw))
+        for i, rng in enumerate(self._wind_rng):
+            if nw:
+                self.wind_s[i] = self.wind.initial_state(rng)
+        self.wind_gust = (
+            np.ascontiguousarray(self.wind_s @ self.wind.C.T) if nw else np.zeros((N, 6))
+        )
+        self.wind_d0 = np.zeros((N, 6))
+
+        # faults: identical tables, per-vehicle noise streams
+        self.faults = [FaultSchedule(sc.faults, sc.dt_s, s) for s in self.seeds]
+        S = self.faults[0].table.shape[0]
+        self.ftab = np.zeros((N, S, N_COLS))
+        self.fhold = np.zeros((N, S))
+        self.fhold_set = np.zeros((N, S), dtype=np.bool_)
+        self.fnoise = np.zeros((N, 1))
+        self._sync_fault_tables(force=True)
+
+        # measurement noise
+        self.meas_std = np.asarray(sc.sensor_noise_std, dtype=float)
+        self._meas_rng = [stream(s, MEAS_STREAM) for s in self.seeds] if self.meas_std.any() else []
+
+        # observer and controller (issues 3-4 plug compiled ones in here)
+        self.obs_code = OBS_NONE
+        self.obs_state = np.zeros((N, 1))
+        self.obs_mats = np.zeros(1)
+        self.est = np.zeros((N, N_EST))
+        self.controller = (
+            "external" if input_fn is not None else (controller or sc.controller["type"])
+        )
+        self._setup_controller()
+        self.ctrl_out = np.zeros((N, N_CTRL_OUT))
+        self.u_prev = np.zeros((N, 4))
+        self.u_prev[:, 0] = sc.airframe.hover_thrust
+        self.om_prev = np.zeros(N)
+
+        self.div_k = np.full(N, -1, dtype=np.int64)
+        self.metrics = np.zeros((N, K.N_METRICS))
+        self.log_every = int(log_every)
+        n_log = (self.n_steps + self.log_every - 1) // self.log_every if self.log_every > 0 else 0
+        self.log = np.full((N, n_log, K.LOG_WIDTH), np.nan)
+        self._log_every_k = max(self.log_every, 1)
+        self.wall_s = 0.0
+
+    # ---- helpers -------------------------------------------------------------------------
+    def _setup_controller(self) -> None:
+        N, sc = self.N, self.scenario
+        name = self.controller
+        if name in ("trim", "external"):
+            self.ctrl_code = CTRL_CONSTANT
+            self.ctrl_p = np.zeros((N, 4))
+            self.ctrl_p[:, 0] = sc.airframe.hover_thrust
+            self.ctrl_s = np.zeros((N, 1))
+        elif name in absmc.VARIANTS:
+            cfg = absmc.AbsmcConfig.from_dict(name, sc.controller.get("gains", {}), sc.source)
+            self.ctrl_code = CTRL_ABSMC
+            self.ctrl_p = np.tile(cfg.pack(), (N, 1))
+            self.ctrl_s = np.zeros((N, absmc.N_STATE))
+        else:
+            raise ValueError(
+                f"controller: got {name!r}; expected one of trim, " + ", ".join(absmc.VARIANTS)
+            )
+
+    def _sync_fault_tables(self, force: bool = False, k_end: int | None = None) -> None:
+        k_end = self.n_steps if k_end is None else k_end
+        grew = False
+        for f in self.faults:
+            before = f.noise_buf.size
+            f.ensure_noise(k_end)
+            grew |= f.noise_buf.size != before
+        if grew or force:
+            L = max(f.noise_buf.size for f in self.faults)
+            self.fnoise = np.zeros((self.N, L))
+            for i, f in enumerate(self.faults):
+                self.ftab[i] = f.table
+                self.fnoise[i, : f.noise_buf.size] = f.noise_buf
+
+    def _wind_noise(self, k0: int, k1: int) -> tuple[np.ndarray, int]:
+        """Standard normals for the wind advances at ticks k0 <= k < k1, k % every == 0, k > 0."""
+        e = self.wind_every
+        j0 = max(-(-k0 // e), 1)
+        j1 = (k1 - 1) // e
+        nj = max(j1 - j0 + 1, 0)
+        nw = self.wind.n
+        out = np.empty((self.N, max(nj, 1), max(nw, 1)))
+        if nw and nj:
+            for i, rng in enumerate(self._wind_rng):
+                out[i, :nj, :nw] = rng.standard_normal((nj, nw))
+        return out, j0
+
+    # ---- stepping ------------------------------------------------------------------------
+    def advance(self, n_ticks: int) -> None:
+        """Advance every vehicle by ``n_ticks`` ticks (stops at the scenario's end)."""
+        end = min(self.k + n_ticks, self.n_steps)
+        t_wall = time.perf_counter()
+        while self.k < end:
+            step = 1 if self.input_fn is not None else min(CHUNK - self.k % CHUNK, end - self.k)
+            self._run(step)
+        self.wall_s += time.perf_counter() - t_wall
+
+    def _run(self, nk: int) -> None:
+        k0, k1 = self.k, self.k + nk
+        if self.input_fn is not None:
+            U = np.asarray(self.input_fn(k0 * self.dt, self.x.copy()), dtype=float)
+            if U.shape not in ((4,), (self.N, 4)) or not np.isfinite(U).all():
+                raise ValueError(
+                    f"input_fn returned shape {U.shape} (or non-finite values) at t = "
+                    f"{k0 * self.dt} s; expected finite U of shape (4,) or ({self.N}, 4)"
+                )
+            self.ctrl_p[:, :4] = U
+        wnoise, wj0 = self._wind_noise(k0, k1)
+        if self._meas_rng:
+            mnoise = np.empty((self.N, nk, 12))
+            for i, rng in enumerate(self._meas_rng):
+                mnoise[i] = rng.standard_normal((nk, 12)) * self.meas_std
+        else:
+            mnoise = np.zeros((self.N, 0, 12))
+        t = np.arange(k0, k1) * self.dt
+        ref = np.ascontiguousarray(self.scenario.reference.evaluate_packed(t)[None, :, :])
+        w = self.wind
+        self._kernel(
+            k0,
+            nk,
+            self.dt,
+            self.x,
+            self.Pt,
+            self.Pn,
+            self.wind_s,
+            self.wind_gust,
+            self.wind_d0,
+            w.Ad,
+            w.Ld,
+            w.C,
+            w.blocks,
+            w.mean_wind,
+            w.direction_rad,
+            self.wind_every,
+            wnoise,
+            wj0,
+            self.ftab,
+            self.fnoise,
+            self.fhold,
+            self.fhold_set,
+            mnoise,
+            self.obs_code,
+            self.obs_state,
+            self.obs_mats,
+            self.est,
+            self.ctrl_code,
+            self.ctrl_p,
+            self.ctrl_s,
+            self.ctrl_out,
+            ref,
+            self.u_prev,
+            self.om_prev,
+            self.div_k,
+            self.log,
+            self._log_every_k,
+            0,
+            self.metrics,
+        )
+        self.k = k1
+
+    def run(self) -> SimResult:
+        """Run to the scenario's end and return the result."""
+        self.advance(self.n_steps - self.k)
+        return self.result()
+
+    def result(self) -> SimResult:
+        div = [None if k < 0 else float(k * self.dt) for k in self.div_k]
+        return SimResult(
+            scenario=self.scenario,
+            seeds=self.seeds,
+            dt=self.dt,
+            log=self.log,
+            metrics=self.metrics.copy(),
+            diverged_at_s=div,
+            wall_s=self.wall_s,
+            ticks=self.k,
+        )
+
+
+__all__ = ["CHUNK", "REF_SIZE", "STATE_NAMES", "SimResult", "Simulation", "stream"]

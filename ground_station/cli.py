@@ -1,0 +1,210 @@
+"""The ``quadftc`` command line.
+
+Subcommands:
+  scenario check FILE     validate a scenario; print its fault timeline and wind settings
+  run SCENARIO            fly a scenario in batch mode; print a Table 3-style row
+  demo                    the main demo (currently: the paper's scenario 3 in batch mode)
+
+Exit codes: 0 success, 1 a run that diverged, 2 bad input (the message names file, key and what
+was expected).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from firmware_sim.errors import ConfigError
+
+EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.3g}" if v != 0 and (abs(v) < 1e-2 or abs(v) >= 1e4) else f"{v:.4f}"
+
+
+# ---- scenario check ----------------------------------------------------------------------------
+def cmd_scenario_check(args: argparse.Namespace) -> int:
+    from firmware_sim.scenario import load_scenario
+    from firmware_sim.sim import open_loop_disturbance_rms
+
+    sc = load_scenario(args.file)
+    out = sys.stdout
+    print(f"{sc.source}: valid", file=out)
+    print(f"  name        {sc.name}", file=out)
+    if sc.description:
+        print(f"  description {sc.description}", file=out)
+    print(
+        f"  duration    {sc.duration_s:g} s at dt {sc.dt_s:g} s ({sc.n_steps} ticks), "
+        f"seed {sc.seed}",
+        file=out,
+    )
+    over = {k: v for k, v in sc.airframe.to_dict().items() if v != getattr(type(sc.airframe)(), k)}
+    print(
+        f"  airframe    Draganfly IV{', overrides ' + str(over) if over else ''} "
+        f"(omega_max {sc.airframe.omega_max:g} rad/s)",
+        file=out,
+    )
+    if sc.uncertainty:
+        u = ", ".join(f"{k} {v:+.0%}" for k, v in sc.uncertainty.items())
+        print(f"  uncertainty truth = nominal x (1 + fraction): {u}", file=out)
+    print(f"  reference   {sc.reference.describe()}", file=out)
+    print(f"  controller  {sc.controller['type']}, observer {sc.observer['type']}", file=out)
+    print("  wind        " + sc.wind.describe(), file=out)
+    if sc.wind.active:
+        rms = open_loop_disturbance_rms(sc)
+        print("  disturbance RMS at hover, level, over the run (d0 of eq. 6):", file=out)
+        print(
+            "    " + "  ".join(f"{k} {_fmt(v)}" for k, v in rms.items()) + "   [rad/s^2, m/s^2]",
+            file=out,
+        )
+    if any(sc.sensor_noise_std):
+        print(f"  sensor noise std {list(sc.sensor_noise_std)}", file=out)
+    print(f"  faults      {len(sc.faults)} segment(s)", file=out)
+    for f in sorted(sc.faults, key=lambda f: (f.channel, f.start_s)):
+        end = "end" if math.isinf(f.end_s) else f"{f.end_s:7.3f}"
+        print(f"    {f.channel}  {f.start_s:7.3f} - {end} s  {f.describe()}", file=out)
+    return EXIT_OK
+
+
+# ---- run ---------------------------------------------------------------------------------------
+def _run_summary(res, controller: str) -> dict:
+    sc = res.scenario
+    div = res.diverged_at_s[0]
+    sim_s = res.ticks * res.dt
+    return {
+        "scenario": sc.name,
+        "controller": controller,
+        "seed": res.seeds[0],
+        "duration_s": sim_s,
+        "diverged": div is not None,
+        "diverged_at_s": div,
+        "rmse": res.rmse(0),
+        "fe_rmse": res.fe_rmse(0),
+        "fe_rmse_lumped": res.fe_rmse(0, lumped=True),
+        "disturbance_rms": res.disturbance_rms(0) if res.log.shape[1] else None,
+        "wall_s": res.wall_s,
+        "rtf": sim_s / res.wall_s if res.wall_s > 0 else None,
+    }
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from firmware_sim.scenario import load_scenario
+    from firmware_sim.sim import Simulation
+
+    sc = load_scenario(args.scenario)
+    if args.seed is not None:
+        if args.seed < 0:
+            raise ConfigError("--seed", "seed", f"got {args.seed}", "an integer >= 0")
+        sc.seed = args.seed
+    controller = args.controller or sc.controller["type"]
+    sim = Simulation(sc, controller=controller)
+    res = sim.run()
+    summary = _run_summary(res, controller)
+    if args.out:
+        from firmware_sim.io import save_run
+
+        save_run(res, Path(args.out), summary)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print_summary(summary)
+    return EXIT_DIVERGED if summary["diverged"] else EXIT_OK
+
+
+def print_summary(s: dict, file=None) -> None:
+    out = file or sys.stdout
+    print(f"{s['scenario']}  controller {s['controller']}  seed {s['seed']}", file=out)
+    if s["diverged"]:
+        print(
+            f"  DIVERGED at t = {s['diverged_at_s']:.3f} s (angle > 1.5 rad, position error "
+            f"> 10 m or non-finite state); the figures below cover the run up to then",
+            file=out,
+        )
+    r = s["rmse"]
+    print("  RMSE      phi [rad]   theta [rad] psi [rad]   x [m]       y [m]       z [m]", file=out)
+    print(
+        "            " + "  ".join(f"{r[k]:10.3e}" for k in ("phi", "theta", "psi", "x", "y", "z")),
+        file=out,
+    )
+    fe = s["fe_rmse"]
+    fl = s["fe_rmse_lumped"]
+    print("  FE RMSE   " + "  ".join(f"{k} {v:.3g}" for k, v in fe.items()), file=out)
+    print(
+        "  (lumped)  "
+        + "  ".join(f"{k} {v:.3g}" for k, v in fl.items())
+        + "   against fault + disturbance in the channel",
+        file=out,
+    )
+    if s.get("disturbance_rms"):
+        print(
+            "  d0 RMS    " + "  ".join(f"{k} {_fmt(v)}" for k, v in s["disturbance_rms"].items()),
+            file=out,
+        )
+    rtf = s["rtf"]
+    print(
+        f"  {s['duration_s']:g} s simulated in {s['wall_s']:.2f} s wall"
+        + (f" (real-time factor {rtf:.0f})" if rtf else ""),
+        file=out,
+    )
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from firmware_sim.scenario import paper_scenario_path
+
+    ns = argparse.Namespace(
+        scenario=str(paper_scenario_path(3)), controller=None, seed=None, out=None, json=False
+    )
+    print("quadftc demo: the paper's scenario 3 (wind, uncertainty, actuator and sensor faults)\n")
+    return cmd_run(ns)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadftc", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+
+    sp = sub.add_parser("scenario", help="scenario files")
+    ssub = sp.add_subparsers(dest="scmd", required=True, metavar="ACTION")
+    chk = ssub.add_parser("check", help="validate a scenario file and print its timeline")
+    chk.add_argument("file", help="scenario TOML file")
+    chk.set_defaults(func=cmd_scenario_check)
+
+    rp = sub.add_parser("run", help="fly a scenario in batch mode and print its RMSE row")
+    rp.add_argument("scenario", help="scenario TOML file")
+    rp.add_argument(
+        "--controller",
+        choices=("absmc", "absmc-paper", "absmc-nofe", "pid", "trim"),
+        help="override the scenario's controller",
+    )
+    rp.add_argument("--seed", type=int, help="override the scenario's seed")
+    rp.add_argument("--out", help="write the run's arrays (npz) and summary (json) here")
+    rp.add_argument("--json", action="store_true", help="print one JSON object")
+    rp.set_defaults(func=cmd_run)
+
+    dp = sub.add_parser("demo", help="the main demo")
+    dp.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. piped into `head`
+        sys.stdout = None  # type: ignore[assignment]
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
