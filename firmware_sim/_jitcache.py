@@ -1,0 +1,55 @@
+"""Where numba keeps compiled kernels, keyed by a hash of this package's sources.
+
+numba's on-disk cache is invalidated only when the *defining* file of a function changes, not when
+a compiled function it calls (in another module) changes, so a stale kernel could run after an
+edit or an upgrade. Putting the cache in a folder named after the hash of every ``.py`` file of
+``firmware_sim`` makes any source change select a fresh folder.
+
+Location: ``$QUADFTC_CACHE_DIR/numba/<hash>`` (default ``~/.cache/quadftc``); the newest three
+folders are kept. If ``NUMBA_CACHE_DIR`` is set by the user, it is respected unchanged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+KEEP = 3
+
+
+def source_hash(root: Path | None = None) -> str:
+    """SHA-256 (first 16 hex digits) over the relative paths and contents of the package's .py."""
+    root = root or Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(p.relative_to(root).as_posix().encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def configure() -> str | None:
+    """Point numba's cache at the hash-keyed folder; return it (None if the user chose one)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return None
+    base = Path(os.environ.get("QUADFTC_CACHE_DIR") or Path.home() / ".cache" / "quadftc")
+    target = base / "numba" / source_hash()
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        olds = sorted(
+            (d for d in target.parent.iterdir() if d.is_dir() and d != target),
+            key=lambda d: d.stat().st_mtime,
+        )
+        for d in olds[: max(len(olds) - (KEEP - 1), 0)]:
+            shutil.rmtree(d, ignore_errors=True)
+    except OSError:
+        return None  # unwritable home: numba falls back to its own default
+    os.environ["NUMBA_CACHE_DIR"] = str(target)
+    try:
+        import numba.core.config as nconfig
+
+        nconfig.CACHE_DIR = str(target)
+    except ImportError:  # pragma: no cover
+        pass
+    return str(target)
