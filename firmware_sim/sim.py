@@ -22,11 +22,12 @@ import numpy as np
 
 from firmware_sim import kernel as K
 from firmware_sim.fcs import absmc
-from firmware_sim.fcs.control import CTRL_ABSMC, CTRL_CONSTANT, N_CTRL_OUT
-from firmware_sim.fcs.observer_hook import N_EST, OBS_NONE
+from firmware_sim.fcs.control import CTRL_ABSMC, CTRL_CONSTANT, CTRL_REPLAY, N_CTRL_OUT
+from firmware_sim.fcs.observer_hook import N_EST, OBS_NONE, OBS_NUIO
 from firmware_sim.fcs.reference import REF_SIZE
 from firmware_sim.model.dynamics import STATE_NAMES
 from firmware_sim.model.faults import N_COLS, FaultSchedule
+from firmware_sim.model.wind import wind_output
 from firmware_sim.scenario import Scenario
 
 CHUNK = 1000
@@ -118,7 +119,11 @@ class Simulation:
             for tests and open-loop studies: compiled controllers see the measurements).
             Without it and without a compiled controller, the inputs are held at hover trim.
         controller: ``absmc``, ``absmc-paper``, ``absmc-nofe``, ``pid`` or ``trim`` (default:
-            the scenario's); ignored when ``input_fn`` is given.
+            the scenario's); ignored when ``input_fn`` or ``replay_inputs`` is given.
+        observer: ``nuio`` or ``none`` (default: the scenario's).
+        replay_inputs: commanded inputs to replay open loop, shape (N, n_steps, 4) or
+            (n_steps, 4) [N, N, N, N m], e.g. the ``u_cmd`` log of an earlier run. With the same
+            seeds the replay reproduces that run's trajectory exactly.
         log_every: log one tick in this many (0: no log, metrics only).
         parallel: use the multi-core kernel (default: when N >= PARALLEL_MIN_N).
     """
@@ -130,6 +135,8 @@ class Simulation:
         *,
         input_fn: InputFn | None = None,
         controller: str | None = None,
+        observer: str | None = None,
+        replay_inputs: np.ndarray | None = None,
         log_every: int = 1,
         parallel: bool | None = None,
     ) -> None:
@@ -164,9 +171,11 @@ class Simulation:
         for i, rng in enumerate(self._wind_rng):
             if nw:
                 self.wind_s[i] = self.wind.initial_state(rng)
-        self.wind_gust = (
-            np.ascontiguousarray(self.wind_s @ self.wind.C.T) if nw else np.zeros((N, 6))
-        )
+        # per vehicle through the compiled kernel: a batched matmul would round differently
+        # depending on N, breaking "N in a batch equal N single runs"
+        self.wind_gust = np.zeros((N, 6))
+        for i in range(N):
+            wind_output(self.wind_s[i], self.wind.C, self.wind.blocks, self.wind_gust[i])
         self.wind_d0 = np.zeros((N, 6))
 
         # faults: identical tables, per-vehicle noise streams
@@ -183,13 +192,36 @@ class Simulation:
         self._meas_rng = [stream(s, MEAS_STREAM) for s in self.seeds] if self.meas_std.any() else []
 
         # observer and controller (issues 3-4 plug compiled ones in here)
+        self.observer = sc.observer["type"] if observer is None else observer
         self.obs_code = OBS_NONE
         self.obs_state = np.zeros((N, 1))
         self.obs_mats = np.zeros(1)
+        self.nuio_gains = None
+        if self.observer == "nuio":
+            from firmware_sim.fcs import nuio
+
+            self.nuio_gains = nuio.default_gains(sc.airframe, dt=sc.dt_s)
+            self.obs_code = OBS_NUIO
+            self.obs_state = np.zeros((N, nuio.HOOK_STATE_SIZE))
+            self.obs_mats = nuio.pack_mats(self.nuio_gains)
+        elif self.observer != "none":
+            raise ValueError(f"observer: got {self.observer!r}; expected nuio or none")
         self.est = np.zeros((N, N_EST))
-        self.controller = (
-            "external" if input_fn is not None else (controller or sc.controller["type"])
-        )
+        self.replay = None
+        if replay_inputs is not None:
+            r = np.asarray(replay_inputs, dtype=float)
+            r = np.broadcast_to(r, (N, *r.shape)) if r.ndim == 2 else r
+            if r.shape != (N, self.n_steps, 4) or not np.isfinite(r).all():
+                raise ValueError(
+                    f"replay_inputs: got shape {r.shape}; expected finite inputs of shape "
+                    f"({N}, {self.n_steps}, 4) or ({self.n_steps}, 4)"
+                )
+            self.replay = r
+            self.controller = "replay"
+        elif input_fn is not None:
+            self.controller = "external"
+        else:
+            self.controller = controller or sc.controller["type"]
         self._setup_controller()
         self.ctrl_out = np.zeros((N, N_CTRL_OUT))
         self.u_prev = np.zeros((N, 4))
@@ -212,6 +244,10 @@ class Simulation:
             self.ctrl_code = CTRL_CONSTANT
             self.ctrl_p = np.zeros((N, 4))
             self.ctrl_p[:, 0] = sc.airframe.hover_thrust
+            self.ctrl_s = np.zeros((N, 1))
+        elif name == "replay":
+            self.ctrl_code = CTRL_REPLAY
+            self.ctrl_p = np.zeros((N, 1 + 4 * CHUNK))
             self.ctrl_s = np.zeros((N, 1))
         elif name in absmc.VARIANTS:
             cfg = absmc.AbsmcConfig.from_dict(name, sc.controller.get("gains", {}), sc.source)
@@ -270,6 +306,9 @@ class Simulation:
                     f"{k0 * self.dt} s; expected finite U of shape (4,) or ({self.N}, 4)"
                 )
             self.ctrl_p[:, :4] = U
+        if self.replay is not None:
+            self.ctrl_p[:, 0] = k0
+            self.ctrl_p[:, 1 : 1 + 4 * nk] = self.replay[:, k0:k1].reshape(self.N, 4 * nk)
         wnoise, wj0 = self._wind_noise(k0, k1)
         if self._meas_rng:
             mnoise = np.empty((self.N, nk, 12))

@@ -8,7 +8,9 @@ internals ``out`` (length :data:`N_CTRL_OUT`):
 ``[phi_d, theta_d, psi_d, s1..s12, Gamma_hat_1..6, spare x3]``.
 
 Codes: 0 = constant input held from ``params[0:4]`` (trim, or set from Python each tick);
-1 = ABSMC (:mod:`firmware_sim.fcs.absmc`, its variant in its parameter vector).
+1 = ABSMC (:mod:`firmware_sim.fcs.absmc`, its variant in its parameter vector);
+2 = replay of recorded commands: ``params[0]`` is the chunk's first tick k0 and
+``params[1 + 4 (k - k0) : 5 + 4 (k - k0)]`` the U of tick k (the stepper refills it per chunk).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from firmware_sim.fcs.absmc import absmc_step
 N_CTRL_OUT = 24
 CTRL_CONSTANT = 0
 CTRL_ABSMC = 1
+CTRL_REPLAY = 2
 CO_PHI_D, CO_THETA_D, CO_PSI_D, CO_S, CO_GAMMA = 0, 1, 2, 3, 15
 
 
@@ -48,3 +51,8 @@ def controller_step(
         out[CO_PSI_D] = ref[15]
     elif code == CTRL_ABSMC:
         absmc_step(dt, y, est, ref, P_nom, om_prev, params, state, U, out)
+    elif code == CTRL_REPLAY:
+        o = 1 + 4 * (k - int(params[0]))
+        for j in range(4):
+            U[j] = params[o + j]
+        out[CO_PSI_D] = ref[15]

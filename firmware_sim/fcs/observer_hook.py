@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from firmware_sim.fcs.nuio import nuio_hook_step
+
 N_EST = 32
 OBS_NONE = 0
 OBS_NUIO = 1
@@ -37,3 +39,5 @@ def observer_step(
             est[j] = y[j]
         for j in range(12, est.shape[0]):
             est[j] = 0.0
+    elif code == OBS_NUIO:
+        nuio_hook_step(y, u_prev, om_prev, P_nom, state, mats, est)
