@@ -130,6 +130,7 @@ def _run_chunk_impl(
         U_sat = np.zeros(4)
         omega = np.zeros(4)
         acc = np.zeros(6)
+        fa_last = np.zeros(4)
         mixw = np.zeros(4)
         rk = np.zeros((5, 12))
         wtmp = np.zeros(max(wAd.shape[0], 1))
@@ -149,7 +150,19 @@ def _run_chunk_impl(
                     v[j] = mnoise[i, kk, j]
             measure(xi, fs, v, y)
             # 2. observer (uses the inputs applied on the previous tick)
-            observer_step(obs_code, y, u_prev[i], om_prev[i], Pn[i], obs_state[i], obs_mats, e_i)
+            observer_step(
+                obs_code,
+                y,
+                u_prev[i],
+                om_prev[i],
+                Pn[i],
+                obs_state[i],
+                obs_mats,
+                e_i,
+                xi,
+                fa_last,
+                fs,
+            )
             # 3-4. reference and controller
             rref = ref[r_i, kk]
             controller_step(
@@ -231,6 +244,7 @@ def _run_chunk_impl(
             rk4_step(xi, U_sat, om_bar, acc, Pt[i], dt, rk)
             for j in range(4):
                 u_prev[i, j] = U_sat[j]
+                fa_last[j] = fa_acc[j] + fa_inp[j]
             om_prev[i] = om_bar
             # divergence
             bad = False

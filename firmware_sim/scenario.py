@@ -6,6 +6,7 @@ Every error names the file, the key path and what was expected.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -35,7 +36,7 @@ TOP_KEYS = {
     "faults",
 }
 CONTROLLERS = ("absmc", "absmc-paper", "absmc-nofe", "pid", "trim")
-OBSERVERS = ("nuio", "none")
+OBSERVERS = ("nuio", "oracle", "none")
 MEAS_NAMES = (
     "phi",
     "phi_dot",
@@ -117,6 +118,34 @@ def _only(d: dict, allowed: set[str], source: str, prefix: str) -> None:
             raise ConfigError(
                 source, f"{prefix}{k}", "unknown key", "one of " + ", ".join(sorted(allowed))
             )
+
+
+def _design_options(design: dict[str, Any], source: str) -> Any:
+    """``[observer.design]``: ``preset`` (default, quiet, fast, findings) plus any option of
+    :class:`firmware_sim.fcs.lmi.DesignOptions` overriding it."""
+    from firmware_sim.fcs import lmi
+
+    d = dict(design)
+    preset = d.pop("preset", "default")
+    if preset not in lmi.PRESETS:
+        raise ConfigError(
+            source, "observer.design.preset", f"got {preset!r}", "one of " + ", ".join(lmi.PRESETS)
+        )
+    names = {f.name for f in dataclasses.fields(lmi.DesignOptions)}
+    for k, v in d.items():
+        if k not in names:
+            raise ConfigError(
+                source,
+                f"observer.design.{k}",
+                "unknown design option",
+                "preset or one of " + ", ".join(sorted(names)),
+            )
+        if isinstance(v, list):
+            d[k] = tuple(v)
+    try:
+        return lmi.PRESETS[preset].replace(**d)
+    except (TypeError, ValueError, ConfigError) as e:
+        raise ConfigError(source, "observer.design", str(e), "valid design options") from None
 
 
 def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
@@ -213,8 +242,10 @@ def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
         raise ConfigError(
             source, "observer.type", f"got {otype!r}", "one of " + ", ".join(OBSERVERS)
         )
-    if not isinstance(obs.get("design", {}), dict):
+    design = obs.get("design", {})
+    if not isinstance(design, dict):
         raise ConfigError(source, "observer.design", "not a table", "a table of design options")
+    obs = {**obs, "options": _design_options(design, source)}
 
     sens = _table(doc, "sensors", source)
     _only(sens, {"noise_std"}, source, "sensors.")

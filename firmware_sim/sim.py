@@ -23,7 +23,7 @@ import numpy as np
 from firmware_sim import kernel as K
 from firmware_sim.fcs import absmc
 from firmware_sim.fcs.control import CTRL_ABSMC, CTRL_CONSTANT, CTRL_REPLAY, N_CTRL_OUT
-from firmware_sim.fcs.observer_hook import N_EST, OBS_NONE, OBS_NUIO
+from firmware_sim.fcs.observer_hook import N_EST, OBS_NONE, OBS_NUIO, OBS_ORACLE
 from firmware_sim.fcs.reference import REF_SIZE
 from firmware_sim.model.dynamics import STATE_NAMES
 from firmware_sim.model.faults import N_COLS, FaultSchedule
@@ -120,7 +120,8 @@ class Simulation:
             Without it and without a compiled controller, the inputs are held at hover trim.
         controller: ``absmc``, ``absmc-paper``, ``absmc-nofe``, ``pid`` or ``trim`` (default:
             the scenario's); ignored when ``input_fn`` or ``replay_inputs`` is given.
-        observer: ``nuio`` or ``none`` (default: the scenario's).
+        observer: ``nuio``, ``oracle`` (true state and faults) or ``none`` (default: the
+            scenario's).
         replay_inputs: commanded inputs to replay open loop, shape (N, n_steps, 4) or
             (n_steps, 4) [N, N, N, N m], e.g. the ``u_cmd`` log of an earlier run. With the same
             seeds the replay reproduces that run's trajectory exactly.
@@ -200,12 +201,14 @@ class Simulation:
         if self.observer == "nuio":
             from firmware_sim.fcs import nuio
 
-            self.nuio_gains = nuio.default_gains(sc.airframe, dt=sc.dt_s)
+            self.nuio_gains = nuio.default_gains(sc.airframe, sc.observer.get("options"), sc.dt_s)
             self.obs_code = OBS_NUIO
             self.obs_state = np.zeros((N, nuio.HOOK_STATE_SIZE))
             self.obs_mats = nuio.pack_mats(self.nuio_gains)
+        elif self.observer == "oracle":
+            self.obs_code = OBS_ORACLE
         elif self.observer != "none":
-            raise ValueError(f"observer: got {self.observer!r}; expected nuio or none")
+            raise ValueError(f"observer: got {self.observer!r}; expected nuio, oracle or none")
         self.est = np.zeros((N, N_EST))
         self.replay = None
         if replay_inputs is not None:

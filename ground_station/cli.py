@@ -3,6 +3,7 @@
 Subcommands:
   scenario check FILE     validate a scenario; print its fault timeline and wind settings
   run SCENARIO            fly a scenario in batch mode; print a Table 3-style row
+  observer design         solve, verify and report the NUIO's LMI design
   demo                    the main demo (currently: the paper's scenario 3 in batch mode)
 
 Exit codes: 0 success, 1 a run that diverged, 2 bad input (the message names file, key and what
@@ -184,6 +185,19 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", help="write the run's arrays (npz) and summary (json) here")
     rp.add_argument("--json", action="store_true", help="print one JSON object")
     rp.set_defaults(func=cmd_run)
+
+    op = sub.add_parser("observer", help="the NUIO fault estimator")
+    osub = op.add_subparsers(dest="ocmd", required=True, metavar="ACTION")
+    odp = osub.add_parser(
+        "design",
+        help="solve Theorem 1 (eq. 24) with cvxpy + Clarabel, verify and report",
+        description="Solve the NUIO's H-infinity LMI (Theorem 1, eq. 24), verify the design "
+        "independently of the solver, and report it. See docs/observer.md.",
+    )
+    from firmware_sim.fcs import lmi
+
+    lmi.configure_parser(odp)
+    odp.set_defaults(func=lmi.run_design_command)
 
     dp = sub.add_parser("demo", help="the main demo")
     dp.set_defaults(func=cmd_demo)
