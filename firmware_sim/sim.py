@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim import kernel as K
-from firmware_sim.fcs import absmc
-from firmware_sim.fcs.control import CTRL_ABSMC, CTRL_CONSTANT, CTRL_REPLAY, N_CTRL_OUT
+from firmware_sim.fcs import absmc, pid
+from firmware_sim.fcs.control import CTRL_ABSMC, CTRL_CONSTANT, CTRL_PID, CTRL_REPLAY, N_CTRL_OUT
 from firmware_sim.fcs.observer_hook import N_EST, OBS_NONE, OBS_NUIO, OBS_ORACLE
 from firmware_sim.fcs.reference import REF_SIZE
 from firmware_sim.model.dynamics import STATE_NAMES
@@ -257,9 +257,14 @@ class Simulation:
             self.ctrl_code = CTRL_ABSMC
             self.ctrl_p = np.tile(cfg.pack(), (N, 1))
             self.ctrl_s = np.zeros((N, absmc.N_STATE))
+        elif name == "pid":
+            pcfg = pid.PidConfig.from_dict(sc.controller.get("gains", {}), sc.source)
+            self.ctrl_code = CTRL_PID
+            self.ctrl_p = np.tile(pcfg.pack(), (N, 1))
+            self.ctrl_s = np.zeros((N, pid.N_STATE))
         else:
             raise ValueError(
-                f"controller: got {name!r}; expected one of trim, " + ", ".join(absmc.VARIANTS)
+                f"controller: got {name!r}; expected one of trim, pid, " + ", ".join(absmc.VARIANTS)
             )
 
     def _sync_fault_tables(self, force: bool = False, k_end: int | None = None) -> None:

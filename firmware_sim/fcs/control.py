@@ -10,7 +10,8 @@ internals ``out`` (length :data:`N_CTRL_OUT`):
 Codes: 0 = constant input held from ``params[0:4]`` (trim, or set from Python each tick);
 1 = ABSMC (:mod:`firmware_sim.fcs.absmc`, its variant in its parameter vector);
 2 = replay of recorded commands: ``params[0]`` is the chunk's first tick k0 and
-``params[1 + 4 (k - k0) : 5 + 4 (k - k0)]`` the U of tick k (the stepper refills it per chunk).
+``params[1 + 4 (k - k0) : 5 + 4 (k - k0)]`` the U of tick k (the stepper refills it per chunk);
+3 = the PX4-style cascaded PID baseline (:mod:`firmware_sim.fcs.pid`), on raw measurements.
 """
 
 from __future__ import annotations
@@ -19,11 +20,13 @@ import numpy as np
 from numba import njit
 
 from firmware_sim.fcs.absmc import absmc_step
+from firmware_sim.fcs.pid import pid_step
 
 N_CTRL_OUT = 24
 CTRL_CONSTANT = 0
 CTRL_ABSMC = 1
 CTRL_REPLAY = 2
+CTRL_PID = 3
 CO_PHI_D, CO_THETA_D, CO_PSI_D, CO_S, CO_GAMMA = 0, 1, 2, 3, 15
 
 
@@ -51,6 +54,8 @@ def controller_step(
         out[CO_PSI_D] = ref[15]
     elif code == CTRL_ABSMC:
         absmc_step(dt, y, est, ref, P_nom, om_prev, params, state, U, out)
+    elif code == CTRL_PID:
+        pid_step(dt, y, est, ref, P_nom, om_prev, params, state, U, out)
     elif code == CTRL_REPLAY:
         o = 1 + 4 * (k - int(params[0]))
         for j in range(4):
