@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     # ---- N = 1 ----
     cl1, res1 = timed(lambda: Simulation(s1), a.repeat)
     u1 = res1.field("u_cmd")[0]
-    pl1, rep1 = timed(lambda: Simulation(s1, replay_inputs=u1), a.repeat)
+    pl1, rep1 = timed(lambda: Simulation(s1, replay_inputs=u1, observer="none"), a.repeat)
     same = bool(np.array_equal(rep1.field("x"), res1.field("x"), equal_nan=True))
     n1 = s1.n_steps
     # ---- N = 1000 (parallel kernel, metrics only, as campaigns run) ----
@@ -72,7 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     logged = Simulation(sN, seeds=seeds).run()
     uN = np.ascontiguousarray(logged.field("u_cmd"))
     del logged
-    plN, _ = timed(lambda: Simulation(sN, seeds=seeds, replay_inputs=uN, log_every=0), a.repeat)
+    plN, _ = timed(
+        lambda: Simulation(sN, seeds=seeds, replay_inputs=uN, log_every=0, observer="none"),
+        a.repeat,
+    )
     nN = sN.n_steps * a.n
 
     out = {

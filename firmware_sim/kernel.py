@@ -20,6 +20,7 @@ Per tick k (t = k dt), for each vehicle:
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit, prange
@@ -138,13 +139,28 @@ def _run_chunk_impl(
         d0 = wind_d0[i]
         e_i = est[i]
         co = ctrl_out[i]
-        r_i = i if n_ref > 1 else 0
+        # int(): the prange index is unsigned in a parfor, and uint64 unified with an int64
+        # literal would type as float64
+        r_i = np.int64(0)
+        if n_ref > 1:
+            r_i = np.int64(i)
+        # per-vehicle views, made once per chunk rather than once per tick
+        ft_i = ftab[i]
+        fn_i = fnoise[i]
+        fh_i = fhold[i]
+        fhs_i = fhold_set[i]
+        up_i = u_prev[i]
+        pn_i = Pn[i]
+        pt_i = Pt[i]
+        os_i = obs_state[i]
+        cp_i = ctrl_p[i]
+        cs_i = ctrl_s[i]
+        ws_i = wind_s[i]
+        m = met[i]
         for kk in range(K):
             k = k0 + kk
             # 1. sensors
-            eval_faults(
-                k, dt, ftab[i], fnoise[i], fhold[i], fhold_set[i], U_sat, xi, fa_acc, fa_inp, fs, 1
-            )
+            eval_faults(k, dt, ft_i, fn_i, fh_i, fhs_i, U_sat, xi, fa_acc, fa_inp, fs, 1)
             if have_mnoise:
                 for j in range(12):
                     v[j] = mnoise[i, kk, j]
@@ -153,10 +169,10 @@ def _run_chunk_impl(
             observer_step(
                 obs_code,
                 y,
-                u_prev[i],
+                up_i,
                 om_prev[i],
-                Pn[i],
-                obs_state[i],
+                pn_i,
+                os_i,
                 obs_mats,
                 e_i,
                 xi,
@@ -165,15 +181,11 @@ def _run_chunk_impl(
             )
             # 3-4. reference and controller
             rref = ref[r_i, kk]
-            controller_step(
-                ctrl_code, k, dt, y, e_i, rref, Pn[i], om_prev[i], ctrl_p[i], ctrl_s[i], U_cmd, co
-            )
+            controller_step(ctrl_code, k, dt, y, e_i, rref, pn_i, om_prev[i], cp_i, cs_i, U_cmd, co)
             # 5. mixing and saturation
-            om_bar, sat = mix_saturate(U_cmd, Pt[i], omega, U_sat, mixw)
+            om_bar, sat = mix_saturate(U_cmd, pt_i, omega, U_sat, mixw)
             # 6. actuator faults
-            eval_faults(
-                k, dt, ftab[i], fnoise[i], fhold[i], fhold_set[i], U_sat, xi, fa_acc, fa_inp, fs, 0
-            )
+            eval_faults(k, dt, ft_i, fn_i, fh_i, fhs_i, U_sat, xi, fa_acc, fa_inp, fs, 0)
             for j in range(4):
                 idx = 1 if j == 0 else (2 if j == 1 else (3 if j == 2 else 0))
                 U_sat[idx] += fa_inp[j]
@@ -182,7 +194,7 @@ def _run_chunk_impl(
                 if k % wind_every == 0:
                     if k > 0:
                         wind_advance(
-                            wind_s[i],
+                            ws_i,
                             wnoise[i, k // wind_every - wj0],
                             wAd,
                             wLd,
@@ -191,9 +203,9 @@ def _run_chunk_impl(
                             gust,
                             wtmp,
                         )
-                    wind_disturbance(gust, wmean, wdir, xi, Pt[i], d0)
+                    wind_disturbance(gust, wmean, wdir, xi, pt_i, d0)
             elif k == 0 or kk == 0:
-                wind_disturbance(gust, wmean, wdir, xi, Pt[i], d0)
+                wind_disturbance(gust, wmean, wdir, xi, pt_i, d0)
             acc[0] = fa_acc[0] + d0[0]
             acc[1] = fa_acc[1] + d0[1]
             acc[2] = fa_acc[2] + d0[2]
@@ -201,7 +213,6 @@ def _run_chunk_impl(
             acc[4] = d0[4]
             acc[5] = fa_acc[3] + d0[5]
             # metrics (before the state moves on: everything here refers to tick k)
-            m = met[i]
             m[M_TRACK + 0] += (xi[0] - co[0]) ** 2
             m[M_TRACK + 1] += (xi[2] - co[1]) ** 2
             m[M_TRACK + 2] += (xi[4] - rref[15]) ** 2
@@ -241,9 +252,9 @@ def _run_chunk_impl(
                     row[L_CTRL + j] = co[j]
                 row[L_SAT] = 1.0 if sat else 0.0
             # 8. plant
-            rk4_step(xi, U_sat, om_bar, acc, Pt[i], dt, rk)
+            rk4_step(xi, U_sat, om_bar, acc, pt_i, dt, rk)
             for j in range(4):
-                u_prev[i, j] = U_sat[j]
+                up_i[j] = U_sat[j]
                 fa_last[j] = fa_acc[j] + fa_inp[j]
             om_prev[i] = om_bar
             # divergence
@@ -263,5 +274,15 @@ def _run_chunk_impl(
                 break
 
 
-run_chunk = njit(cache=True)(_run_chunk_impl)
-run_chunk_parallel = njit(cache=True, parallel=True)(_run_chunk_impl)
+def _renamed(f, name: str):
+    """A copy of function ``f`` under another name. numba names its cache files after the
+    function's qualified name and line, so the serial and parallel builds of one source need
+    distinct names, or one build would load the other's cached machine code."""
+    code = f.__code__.replace(co_name=name, co_qualname=name)
+    g = types.FunctionType(code, f.__globals__, name, f.__defaults__, f.__closure__)
+    g.__doc__ = f.__doc__
+    return g
+
+
+run_chunk = njit(cache=True)(_renamed(_run_chunk_impl, "run_chunk_serial"))
+run_chunk_parallel = njit(cache=True, parallel=True)(_renamed(_run_chunk_impl, "run_chunk_par"))

@@ -54,7 +54,9 @@ S_INT = 0  # integral of e1, 6
 S_GAMMA = 6  # Gamma_hat, 6
 S_FILT = 12  # phi_c, phi_c', theta_c, theta_c'
 S_INIT = 16
-N_STATE = 17
+S_SCRATCH = 17  # scratch for the tick, so the 1 kHz step allocates nothing
+N_SCRATCH = 50
+N_STATE = S_SCRATCH + N_SCRATCH
 
 VARIANTS = {"absmc": 0, "absmc-paper": 1, "absmc-nofe": 2}
 
@@ -225,9 +227,20 @@ def absmc_step(
     variant = int(params[P_VARIANT])
     use_fe = variant != 2
     # corrected state: positions and angles are measured without sensor fault
-    xc = np.empty(12)
-    vraw = np.empty(6)
-    fsd = np.zeros(6)
+    sc = state[S_SCRATCH:]
+    xc = sc[0:12]
+    vraw = sc[12:18]
+    fsd = sc[18:24]
+    fa = sc[24:28]
+    f0 = sc[28:40]
+    zero4 = sc[40:44]
+    zero6 = sc[44:50]
+    for j in range(6):
+        fsd[j] = 0.0
+        zero6[j] = 0.0
+    for j in range(4):
+        fa[j] = 0.0
+        zero4[j] = 0.0
     for j in range(6):
         xc[2 * j] = y[2 * j]
         vraw[j] = y[2 * j + 1]
@@ -239,14 +252,10 @@ def absmc_step(
             fsd[j] = est[26 + j]
         else:
             xc[2 * j + 1] = y[2 * j + 1]
-    fa = np.zeros(4)
     if use_fe:
         for j in range(4):
             fa[j] = est[12 + j]
     # drift terms of eq. 15 (zero input): f0[1], f0[3], f0[5] = Phi_1..3; f0[7,9,11] = drag (- g)
-    f0 = np.empty(12)
-    zero4 = np.zeros(4)
-    zero6 = np.zeros(6)
     xdot(xc, zero4, om_prev, zero6, P_nom, f0)
     m = P_nom[P_M]
     b1 = P_nom[29]
