@@ -109,6 +109,8 @@ def _run_chunk_impl(
     ref,
     u_prev,
     om_prev,
+    armed,
+    ground_z,
     div_k,
     log,
     log_every,
@@ -181,7 +183,13 @@ def _run_chunk_impl(
             )
             # 3-4. reference and controller
             rref = ref[r_i, kk]
-            controller_step(ctrl_code, k, dt, y, e_i, rref, pn_i, om_prev[i], cp_i, cs_i, U_cmd, co)
+            if armed[i]:
+                controller_step(
+                    ctrl_code, k, dt, y, e_i, rref, pn_i, om_prev[i], cp_i, cs_i, U_cmd, co
+                )
+            else:  # motors off; the controller is not run, so it winds up nothing
+                for j in range(4):
+                    U_cmd[j] = 0.0
             # 5. mixing and saturation
             om_bar, sat = mix_saturate(U_cmd, pt_i, omega, U_sat, mixw)
             # 6. actuator faults
@@ -253,6 +261,17 @@ def _run_chunk_impl(
                 row[L_SAT] = 1.0 if sat else 0.0
             # 8. plant
             rk4_step(xi, U_sat, om_bar, acc, pt_i, dt, rk)
+            # ground contact (vehicle mode; NaN = no ground): the vehicle cannot sink below it,
+            # and while its thrust cannot lift it, it rests level and still on the ground
+            gz = ground_z[i]
+            if xi[10] <= gz:
+                xi[10] = gz
+                if xi[11] < 0.0:
+                    xi[11] = 0.0
+                lift = U_sat[0] * math.cos(xi[0]) * math.cos(xi[2]) / pt_i[0]
+                if lift <= pt_i[1]:
+                    for j in (0, 1, 2, 3, 5, 7, 9, 11):
+                        xi[j] = 0.0
             for j in range(4):
                 up_i[j] = U_sat[j]
                 fa_last[j] = fa_acc[j] + fa_inp[j]
@@ -267,7 +286,7 @@ def _run_chunk_impl(
             ex = xi[6] - rref[0]
             ey = xi[8] - rref[1]
             ez = xi[10] - rref[2]
-            if ex * ex + ey * ey + ez * ez > DIVERGE_POS * DIVERGE_POS:
+            if ex * ex + ey * ey + ez * ez > DIVERGE_POS * DIVERGE_POS and armed[i]:
                 bad = True
             if bad:
                 div_k[i] = k + 1

@@ -13,6 +13,7 @@ not depend on the chunk length.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -26,11 +27,13 @@ from firmware_sim.fcs.control import CTRL_ABSMC, CTRL_CONSTANT, CTRL_PID, CTRL_R
 from firmware_sim.fcs.observer_hook import N_EST, OBS_NONE, OBS_NUIO, OBS_ORACLE
 from firmware_sim.fcs.reference import REF_SIZE
 from firmware_sim.model.dynamics import STATE_NAMES
-from firmware_sim.model.faults import N_COLS, FaultSchedule
+from firmware_sim.model.faults import C_KOFF, N_COLS, FaultSchedule, FaultSegment
 from firmware_sim.model.wind import wind_output
 from firmware_sim.scenario import Scenario
 
 CHUNK = 1000
+#: the step limit of an unbounded (real-time vehicle) run: about 292 years at 1 kHz
+UNBOUNDED_STEPS = 2**53
 WIND_STREAM, MEAS_STREAM = 0, 3
 #: below this many vehicles the serial kernel is used (thread start-up costs more than it saves)
 PARALLEL_MIN_N = 8
@@ -126,6 +129,11 @@ class Simulation:
             (n_steps, 4) [N, N, N, N m], e.g. the ``u_cmd`` log of an earlier run. With the same
             seeds the replay reproduces that run's trajectory exactly.
         log_every: log one tick in this many (0: no log, metrics only).
+        log_capacity: keep a rolling log of this many logged ticks instead of the whole run;
+            :meth:`take_log` returns what was logged since the last call (the real-time vehicle
+            flushes it to disk that way).
+        unbounded: run past the scenario's duration until stopped (the real-time vehicle);
+            fault-noise samples are then drawn as the run goes.
         parallel: use the multi-core kernel (default: when N >= PARALLEL_MIN_N).
     """
 
@@ -139,6 +147,8 @@ class Simulation:
         observer: str | None = None,
         replay_inputs: np.ndarray | None = None,
         log_every: int = 1,
+        log_capacity: int | None = None,
+        unbounded: bool = False,
         parallel: bool | None = None,
     ) -> None:
         self.scenario = sc = scenario
@@ -148,7 +158,8 @@ class Simulation:
         N = self.N = len(self.seeds)
         self.dt = sc.dt_s
         self.k = 0
-        self.n_steps = sc.n_steps
+        self.unbounded = unbounded
+        self.n_steps = UNBOUNDED_STEPS if unbounded else sc.n_steps
         self.input_fn = input_fn
         self.parallel = (N >= PARALLEL_MIN_N) if parallel is None else parallel
         self._kernel = K.run_chunk_parallel if self.parallel else K.run_chunk
@@ -186,7 +197,7 @@ class Simulation:
         self.fhold = np.zeros((N, S))
         self.fhold_set = np.zeros((N, S), dtype=np.bool_)
         self.fnoise = np.zeros((N, 1))
-        self._sync_fault_tables(force=True)
+        self._sync_fault_tables(force=True, k_end=CHUNK if unbounded else None)
 
         # measurement noise
         self.meas_std = np.asarray(sc.sensor_noise_std, dtype=float)
@@ -231,10 +242,19 @@ class Simulation:
         self.u_prev[:, 0] = sc.airframe.hover_thrust
         self.om_prev = np.zeros(N)
 
+        self.armed = np.ones(N, dtype=np.bool_)
+        self.ground_z = np.full(N, np.nan)
         self.div_k = np.full(N, -1, dtype=np.int64)
         self.metrics = np.zeros((N, K.N_METRICS))
         self.log_every = int(log_every)
-        n_log = (self.n_steps + self.log_every - 1) // self.log_every if self.log_every > 0 else 0
+        self.log_capacity = log_capacity
+        self._log_k0 = 0
+        if self.log_every <= 0:
+            n_log = 0
+        elif log_capacity is not None:
+            n_log = int(log_capacity)
+        else:
+            n_log = (self.n_steps + self.log_every - 1) // self.log_every
         self.log = np.full((N, n_log, K.LOG_WIDTH), np.nan)
         self._log_every_k = max(self.log_every, 1)
         self.wall_s = 0.0
@@ -295,17 +315,116 @@ class Simulation:
         return out, j0
 
     # ---- stepping ------------------------------------------------------------------------
-    def advance(self, n_ticks: int) -> None:
-        """Advance every vehicle by ``n_ticks`` ticks (stops at the scenario's end)."""
+    def advance(self, n_ticks: int, ref_rows: np.ndarray | None = None) -> None:
+        """Advance every vehicle by ``n_ticks`` ticks (stops at the scenario's end).
+
+        ``ref_rows``, shape (n_ticks, 18) or (N, n_ticks, 18) in the packed reference layout,
+        replaces the scenario's trajectory for these ticks (the vehicle's offboard, mission and
+        takeoff modes supply their references this way).
+        """
         end = min(self.k + n_ticks, self.n_steps)
+        if ref_rows is not None:
+            r = np.asarray(ref_rows, dtype=float)
+            r = r[None] if r.ndim == 2 else r
+            if r.shape[1:] != (n_ticks, REF_SIZE) or r.shape[0] not in (1, self.N):
+                raise ValueError(
+                    f"ref_rows: got shape {np.shape(ref_rows)}; expected ({n_ticks}, {REF_SIZE}) "
+                    f"or ({self.N}, {n_ticks}, {REF_SIZE})"
+                )
+            if self.log_capacity is not None:
+                self._check_log_room(end - self.k)
         t_wall = time.perf_counter()
+        done = 0
         while self.k < end:
             step = 1 if self.input_fn is not None else min(CHUNK - self.k % CHUNK, end - self.k)
-            self._run(step)
+            rows = None if ref_rows is None else r[:, done : done + step]
+            self._run(step, rows)
+            done += step
         self.wall_s += time.perf_counter() - t_wall
 
-    def _run(self, nk: int) -> None:
+    def _check_log_room(self, n: int) -> None:
+        used = (self.k - self._log_k0 + self.log_every - 1) // max(self.log_every, 1)
+        need = (self.k + n - self._log_k0 + self.log_every - 1) // max(self.log_every, 1)
+        if need > self.log.shape[1]:
+            raise RuntimeError(
+                f"rolling log full ({used} of {self.log.shape[1]} rows): call take_log() first"
+            )
+
+    def take_log(self) -> np.ndarray:
+        """The rows logged since the last call, shape (N, rows, LOG_WIDTH); the rolling log
+        (``log_capacity``) then starts again at the current tick."""
+        if self.log_capacity is None:
+            raise RuntimeError("take_log needs a rolling log: construct with log_capacity=")
+        le = max(self.log_every, 1)
+        n = (self.k - self._log_k0 + le - 1) // le
+        out = self.log[:, :n].copy()
+        self.log[:, :n] = np.nan
+        # the next logged tick is the first multiple of log_every at or after k
+        self._log_k0 = self.k + (-(self.k - self._log_k0)) % le
+        return out
+
+    # ---- faults at run time --------------------------------------------------------------
+    def inject_fault(self, seg: FaultSegment, vehicles: Sequence[int] | None = None) -> int:
+        """Add a fault segment while running (times are absolute simulation time; a segment
+        whose onset has passed starts at the next tick). Returns its index. The same sequence of
+        injections at the same ticks always gives the same numbers."""
+        k_on = max(round(seg.start_s / self.dt), self.k)
+        if k_on * self.dt != seg.start_s:
+            end = seg.end_s if math.isinf(seg.end_s) else seg.end_s - seg.start_s + k_on * self.dt
+            seg = dataclasses.replace(seg, start_s=k_on * self.dt, end_s=end)
+        idx = -1
+        for i, f in enumerate(self.faults):
+            if vehicles is None or i in vehicles:
+                idx = f.add(seg)
+            else:  # keep tables aligned across the batch: an inert copy elsewhere
+                idx = f.add(
+                    dataclasses.replace(seg, start_s=seg.start_s, end_s=seg.start_s + self.dt)
+                )
+                f.end(idx, 0)
+        self._regrow_fault_tables()
+        return idx
+
+    def clear_faults(self, channel: str | None = None) -> int:
+        """End every active or future segment (of one channel, or all) at the current tick;
+        returns how many were ended."""
+        n = 0
+        for f in self.faults:
+            n = 0
+            for i, seg in enumerate(f.segments):
+                if channel is None or seg.channel == channel:
+                    if f.table[i, C_KOFF] > self.k:
+                        f.end(i, self.k)
+                        n += 1
+        self._regrow_fault_tables()
+        return n
+
+    def active_faults(self, vehicle: int = 0) -> list[FaultSegment]:
+        """The segments active at the current tick."""
+        f = self.faults[vehicle]
+        return [f.segments[i] for i in f.active(self.k)]
+
+    def _regrow_fault_tables(self) -> None:
+        S = self.faults[0].table.shape[0]
+        if S != self.ftab.shape[1]:
+            old_h, old_s = self.fhold, self.fhold_set
+            self.ftab = np.zeros((self.N, S, N_COLS))
+            self.fhold = np.zeros((self.N, S))
+            self.fhold_set = np.zeros((self.N, S), dtype=np.bool_)
+            m = min(old_h.shape[1], S)
+            self.fhold[:, :m] = old_h[:, :m]
+            self.fhold_set[:, :m] = old_s[:, :m]
+            for f in self.faults:
+                f.hold_value = np.zeros(S)
+                f.hold_set = np.zeros(S, dtype=np.bool_)
+        k_end = self.k + CHUNK if self.unbounded else self.n_steps
+        for f in self.faults:
+            f._covered_k = -1
+        self._sync_fault_tables(force=True, k_end=k_end)
+
+    def _run(self, nk: int, ref_rows: np.ndarray | None = None) -> None:
         k0, k1 = self.k, self.k + nk
+        if self.unbounded:
+            self._sync_fault_tables(k_end=k1 + CHUNK)
         if self.input_fn is not None:
             U = np.asarray(self.input_fn(k0 * self.dt, self.x.copy()), dtype=float)
             if U.shape not in ((4,), (self.N, 4)) or not np.isfinite(U).all():
@@ -324,8 +443,11 @@ class Simulation:
                 mnoise[i] = rng.standard_normal((nk, 12)) * self.meas_std
         else:
             mnoise = np.zeros((self.N, 0, 12))
-        t = np.arange(k0, k1) * self.dt
-        ref = np.ascontiguousarray(self.scenario.reference.evaluate_packed(t)[None, :, :])
+        if ref_rows is None:
+            t = np.arange(k0, k1) * self.dt
+            ref = np.ascontiguousarray(self.scenario.reference.evaluate_packed(t)[None, :, :])
+        else:
+            ref = np.ascontiguousarray(ref_rows)
         w = self.wind
         self._kernel(
             k0,
@@ -362,10 +484,12 @@ class Simulation:
             ref,
             self.u_prev,
             self.om_prev,
+            self.armed,
+            self.ground_z,
             self.div_k,
             self.log,
             self._log_every_k,
-            0,
+            self._log_k0,
             self.metrics,
         )
         self.k = k1

@@ -277,46 +277,77 @@ class FaultSchedule:
     BLOCK = 4096  # noise samples are drawn in fixed blocks so chunking never changes them
 
     def __init__(self, segments: list[FaultSegment], dt: float, seed: int) -> None:
-        self.segments = list(segments)
         self.dt = dt
         self.seed = int(seed)
-        n = len(self.segments)
-        self.table = np.zeros((max(n, 1), N_COLS))
+        self.segments: list[FaultSegment] = []
+        self.table = np.zeros((1, N_COLS))  # one empty row (kind 0) when there is no segment
         self._rngs: list[np.random.Generator | None] = []
         self._noise: list[np.ndarray] = []
-        for i, s in enumerate(self.segments):
-            row = self.table[i]
-            row[C_TARGET] = 0.0 if s.is_actuator else 1.0
-            row[C_CHAN] = s.channel_index
-            row[C_KIND] = KIND_CODES[s.kind]
-            row[C_KON] = round(s.start_s / dt)
-            row[C_KOFF] = NEVER if math.isinf(s.end_s) else round(s.end_s / dt)
-            if s.kind in ("bias", "stuck"):
-                row[C_P1] = s.value
-            elif s.kind == "loe":
-                row[C_P1] = s.fraction
-            elif s.kind == "drift":
-                row[C_P1] = s.rate
-                row[C_P2] = 1.0 if s.time_origin == "run_start" else 0.0
-            elif s.kind == "weierstrass":
-                row[C_P1] = s.amplitude
-            elif s.kind == "noise":
-                row[C_P1], row[C_P2], row[C_P3] = s.mean, s.std, s.hold_s
-            row[C_UNITS] = 1.0 if s.units == "input" else 0.0
-            if s.kind == "noise":
-                stream = self.ACT_NOISE_STREAM if s.is_actuator else self.SENS_NOISE_STREAM
-                ss = np.random.SeedSequence(entropy=self.seed, spawn_key=(stream, i))
-                self._rngs.append(np.random.Generator(np.random.PCG64(ss)))
-            else:
-                self._rngs.append(None)
-            self._noise.append(np.zeros(0))
-        if n == 0:
-            self.table[0, C_KIND] = 0.0  # an empty row: evaluated as nothing
-        self.n = n
+        self.hold_value = np.zeros(1)
+        self.hold_set = np.zeros(1, dtype=np.bool_)
         self.noise_buf = np.zeros(1)
-        self.hold_value = np.zeros(max(n, 1))  # stuck_hold values, captured at onset
-        self.hold_set = np.zeros(max(n, 1), dtype=np.bool_)
         self._covered_k = -1
+        for seg in segments:
+            self.add(seg)
+
+    @property
+    def n(self) -> int:
+        return len(self.segments)
+
+    def _row(self, i: int, s: FaultSegment) -> np.ndarray:
+        row = np.zeros(N_COLS)
+        row[C_TARGET] = 0.0 if s.is_actuator else 1.0
+        row[C_CHAN] = s.channel_index
+        row[C_KIND] = KIND_CODES[s.kind]
+        row[C_KON] = round(s.start_s / self.dt)
+        row[C_KOFF] = NEVER if math.isinf(s.end_s) else round(s.end_s / self.dt)
+        if s.kind in ("bias", "stuck"):
+            row[C_P1] = s.value
+        elif s.kind == "loe":
+            row[C_P1] = s.fraction
+        elif s.kind == "drift":
+            row[C_P1] = s.rate
+            row[C_P2] = 1.0 if s.time_origin == "run_start" else 0.0
+        elif s.kind == "weierstrass":
+            row[C_P1] = s.amplitude
+        elif s.kind == "noise":
+            row[C_P1], row[C_P2], row[C_P3] = s.mean, s.std, s.hold_s
+        row[C_UNITS] = 1.0 if s.units == "input" else 0.0
+        return row
+
+    def add(self, seg: FaultSegment) -> int:
+        """Append a segment (also while running: the vehicle injects faults this way); return
+        its index. Its noise stream is derived from (seed, index), so the same sequence of
+        injections always gives the same samples."""
+        i = len(self.segments)
+        self.segments.append(seg)
+        row = self._row(i, seg)
+        if i == 0:
+            self.table = row[None, :].copy()
+        else:
+            self.table = np.vstack([self.table, row])
+            self.hold_value = np.append(self.hold_value, 0.0)
+            self.hold_set = np.append(self.hold_set, False)
+        if seg.kind == "noise":
+            stream = self.ACT_NOISE_STREAM if seg.is_actuator else self.SENS_NOISE_STREAM
+            ss = np.random.SeedSequence(entropy=self.seed, spawn_key=(stream, i))
+            self._rngs.append(np.random.Generator(np.random.PCG64(ss)))
+        else:
+            self._rngs.append(None)
+        self._noise.append(np.zeros(0))
+        self._covered_k = -1
+        self.noise_buf = np.zeros(1)  # repacked by the next ensure_noise
+        return i
+
+    def end(self, i: int, k: int) -> None:
+        """End segment i at tick k (exclusive), if it would otherwise last longer."""
+        if self.table[i, C_KOFF] > k:
+            self.table[i, C_KOFF] = max(k, self.table[i, C_KON])
+
+    def active(self, k: int) -> list[int]:
+        """Indices of the segments active at tick k."""
+        t = self.table
+        return [i for i in range(self.n) if t[i, C_KON] <= k < t[i, C_KOFF]]
 
     def ensure_noise(self, k_end: int) -> None:
         """Make sure noise samples exist for every tick below ``k_end`` (grows in fixed blocks)."""
@@ -336,6 +367,7 @@ class FaultSchedule:
                 self._noise[i] = np.concatenate([self._noise[i], extra])
                 grew = True
         if grew or self.noise_buf.size == 1:
+            self.table[:, C_NOFF] = 0.0
             offs = 0
             parts = []
             for i in range(self.n):
