@@ -4,6 +4,7 @@ Subcommands:
   scenario check FILE     validate a scenario; print its fault timeline and wind settings
   run SCENARIO            fly a scenario in batch mode; print a Table 3-style row
   observer design         solve, verify and report the NUIO's LMI design
+  reproduce               the paper's three scenarios with every controller: report + figures
   demo                    the main demo (currently: the paper's scenario 3 in batch mode)
 
 Exit codes: 0 success, 1 a run that diverged, 2 bad input (the message names file, key and what
@@ -108,8 +109,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     summary = _run_summary(res, controller)
     if args.out:
         from firmware_sim.io import save_run
+        from ground_station.report import write_run_figures
 
-        save_run(res, Path(args.out), summary)
+        out = save_run(res, Path(args.out), summary)
+        write_run_figures(res, out, title=f"{sc.name}, {controller}, seed {sc.seed}")
     if args.json:
         print(json.dumps(summary))
     else:
@@ -154,6 +157,26 @@ def print_summary(s: dict, file=None) -> None:
     )
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from ground_station.report import (
+        load_rows,
+        match_summary,
+        parse_seeds,
+        reproduce,
+        table3_markdown,
+    )
+
+    seeds = parse_seeds(args.seeds)
+    out = Path(args.out)
+    html = reproduce(out, seeds=seeds, progress=lambda m: print(m, file=sys.stderr))
+    rows = load_rows(out)
+    print(table3_markdown(rows))
+    for line in match_summary(rows):
+        print("  " + line)
+    print(f"report: {html}")
+    return EXIT_OK  # a baseline that diverges is a result, not a failure
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from firmware_sim.scenario import paper_scenario_path
 
@@ -182,9 +205,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="override the scenario's controller",
     )
     rp.add_argument("--seed", type=int, help="override the scenario's seed")
-    rp.add_argument("--out", help="write the run's arrays (npz) and summary (json) here")
+    rp.add_argument("--out", help="write the run's arrays (npz), summary (json) and figures here")
     rp.add_argument("--json", action="store_true", help="print one JSON object")
     rp.set_defaults(func=cmd_run)
+
+    rep = sub.add_parser(
+        "reproduce",
+        help="fly the paper's three scenarios with every controller; write Table 3, the "
+        "fault-estimation table and figures 3-11 as Markdown and self-contained HTML",
+    )
+    rep.add_argument("--out", default="report", help="output folder (default: report)")
+    rep.add_argument("--seeds", default="0", help='seeds: "0", "0-9" or "0,3,5-7" (default 0)')
+    rep.set_defaults(func=cmd_reproduce)
 
     op = sub.add_parser("observer", help="the NUIO fault estimator")
     osub = op.add_subparsers(dest="ocmd", required=True, metavar="ACTION")
