@@ -4,6 +4,8 @@ Workloads (the paper's scenario 3: Von Karman wind, 25 % uncertainty, Table 1 an
 noise):
 
 * closed loop: plant + wind + faults + sensors + observer + ABSMC, as ``quadftc run`` flies it;
+* NUIO: the closed loop with the NUIO minus the closed loop with the oracle observer (which only
+  copies the truth);
 * plant only: the same ticks with the controller and observer replaced by a replay of the closed
   loop's recorded commands (``Simulation(replay_inputs=...)``), which reproduces the same
   trajectory, so the truth side is timed on exactly the flight it serves.
@@ -63,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # ---- N = 1 ----
     cl1, res1 = timed(lambda: Simulation(s1), a.repeat)
+    # the same closed loop with the oracle observer (a copy of the truth): the difference is the
+    # NUIO's own cost per step
+    or1, _ = timed(lambda: Simulation(s1, observer="oracle"), a.repeat)
     u1 = res1.field("u_cmd")[0]
     pl1, rep1 = timed(lambda: Simulation(s1, replay_inputs=u1, observer="none"), a.repeat)
     same = bool(np.array_equal(rep1.field("x"), res1.field("x"), equal_nan=True))
@@ -83,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         "us_per_vehicle_step_n1000": plN / nN * 1e6,
         "us_per_closed_loop_step_n1": cl1 / n1 * 1e6,
         "us_per_closed_loop_vehicle_step_n1000": clN / nN * 1e6,
+        "us_per_nuio_step_n1": (cl1 - or1) / n1 * 1e6,
         "rtf_closed_loop_n1": a.duration_n1 / cl1,
         "replay_reproduces_closed_loop": same,
         "batch_n": a.n,
@@ -109,6 +115,10 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  closed loop                 N={a.n} "
             f"{out['us_per_closed_loop_vehicle_step_n1000']:8.3f} us/vehicle-step"
+        )
+        print(
+            f"  NUIO observer alone         N=1    {out['us_per_nuio_step_n1']:8.3f} us/step "
+            "(closed loop with NUIO minus with the oracle)"
         )
         print(f"  replay reproduces the closed loop exactly: {same}")
         print(f"  first call (compile or cache load) {jit_s:.2f} s, {os.cpu_count()} cores")

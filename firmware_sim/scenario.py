@@ -233,8 +233,18 @@ def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
         raise ConfigError(
             source, "controller.type", f"got {ctype!r}", "one of " + ", ".join(CONTROLLERS)
         )
-    if not isinstance(ctrl.get("gains", {}), dict):
+    gains = ctrl.get("gains", {})
+    if not isinstance(gains, dict):
         raise ConfigError(source, "controller.gains", "not a table", "a table of gains")
+    # validate the gains now, so `scenario check` catches them, not only `run`
+    if ctype in ("absmc", "absmc-paper", "absmc-nofe"):
+        from firmware_sim.fcs.absmc import AbsmcConfig
+
+        AbsmcConfig.from_dict(ctype, gains, source)
+    elif ctype == "pid":
+        from firmware_sim.fcs.pid import PidConfig
+
+        PidConfig.from_dict(gains, source)
     obs = _table(doc, "observer", source)
     _only(obs, {"type", "design"}, source, "observer.")
     otype = obs.get("type", "nuio")

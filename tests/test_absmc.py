@@ -183,9 +183,8 @@ def test_bad_gains_name_the_key(tmp_path):
         ("[controller.gains.phi]\nkay = 1.0\n", r"controller.gains.phi.kay: unknown gain"),
         ("[controller.gains]\ntilt_max = 2.0\n", r"controller.gains.tilt_max: got 2.0"),
     ):
-        sc = scenario(tmp_path, 1.0, 'type = "hover"', extra=table)
         with pytest.raises(ConfigError, match=match):
-            Simulation(sc)
+            scenario(tmp_path, 1.0, 'type = "hover"', extra=table)
 
 
 def test_run_json_has_every_key(tmp_path):
