@@ -167,7 +167,7 @@ def test_tracking_error_decays_with_perfect_estimates(tmp_path):
     assert np.linalg.norm(x[:, [6, 8, 10]] - r[:, 0:3], axis=1)[5000:].max() < 5e-3
 
 
-@pytest.mark.parametrize("ctrl", ["absmc", "absmc-paper", "absmc-nofe", "trim"])
+@pytest.mark.parametrize("ctrl", ["absmc", "absmc-paper", "absmc-nofe", "pid", "trim"])
 def test_each_controller_flag_runs(tmp_path, ctrl):
     sc = scenario(tmp_path, 2.0, 'type = "hover"')
     res = Simulation(sc, controller=ctrl).run()
