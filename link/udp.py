@@ -1,0 +1,188 @@
+"""Non-blocking UDP endpoint with PX4-style partner learning.
+
+``UdpEndpoint(("127.0.0.1", 18570), remote=("127.0.0.1", 14550))`` binds a datagram socket and
+sends to ``remote``. With ``learn_partner`` (the default), the sender of the latest datagram
+received becomes the remote, as PX4 does on its GCS link: a ground station that talks to us from
+any port gets the answers there.
+
+Binding: the host ``""`` (or None) means 127.0.0.1, so that a vehicle is reachable from this
+machine only unless told otherwise. Any other address, e.g. ``"0.0.0.0"`` for all interfaces, is
+honoured as given: binding beyond loopback is the caller's explicit choice. SO_REUSEADDR is not
+set, so two processes cannot silently share one port (a common source of "UDP port confusion").
+
+Sending never raises on transient errors (ECONNREFUSED after an ICMP port-unreachable, EAGAIN
+when the socket buffer is full, no route, ...): the datagram is dropped and counted in
+``stats["send_errors"]``. No I/O call blocks. The class is not thread-safe: use it from one
+thread (or lock around it).
+"""
+
+from __future__ import annotations
+
+import socket
+from typing import Any
+
+__all__ = ["Addr", "UdpEndpoint"]
+
+Addr = tuple[str, int]
+
+#: the largest UDP payload over IPv4
+MAX_DATAGRAM = 65507
+
+
+def _host(h: str | None) -> str:
+    return "127.0.0.1" if h in ("", None) else str(h)
+
+
+class UdpEndpoint:
+    """A non-blocking UDP socket bound to ``bind``, sending to a fixed or learned remote.
+
+    Args:
+        bind: (host, port) to bind; port 0 picks a free port (see :attr:`local_address`).
+        remote: (host, port) to send to until a partner is learned; None: no sends until then.
+        learn_partner: if True, the source address of the latest received datagram becomes the
+            remote.
+
+    ``stats``: ``sent``, ``received`` (datagrams), ``bytes_sent``, ``bytes_received``,
+    ``send_errors`` (datagrams dropped by a failed send), ``no_remote`` (sends dropped because
+    no remote was known) and ``recv_errors`` (ICMP errors reported on receive, ignored).
+    """
+
+    def __init__(
+        self,
+        bind: Addr = ("127.0.0.1", 0),
+        remote: Addr | None = None,
+        learn_partner: bool = True,
+    ) -> None:
+        host, port = _host(bind[0]), int(bind[1])
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self._sock: socket.socket | None = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            self._sock.setblocking(False)
+            self._sock.bind((host, port))
+        except OSError as e:
+            self._sock.close()
+            self._sock = None
+            raise OSError(
+                e.errno, f"cannot bind UDP {host}:{port}: {e.strerror} (is the port in use?)"
+            ) from e
+        self._remote: Addr | None = (_host(remote[0]), int(remote[1])) if remote else None
+        self._learn = bool(learn_partner)
+        self._learned = False
+        self.stats: dict[str, int] = {
+            "sent": 0,
+            "received": 0,
+            "bytes_sent": 0,
+            "bytes_received": 0,
+            "send_errors": 0,
+            "no_remote": 0,
+            "recv_errors": 0,
+        }
+
+    # -- properties
+    @property
+    def local_address(self) -> Addr:
+        """The bound (host, port), with the actual port when bound to port 0."""
+        sock = self._require()
+        name = sock.getsockname()
+        return str(name[0]), int(name[1])
+
+    @property
+    def remote(self) -> Addr | None:
+        """Where :meth:`send` sends now (the learned partner, if any), or None."""
+        return self._remote
+
+    @remote.setter
+    def remote(self, addr: Addr | None) -> None:
+        self._remote = (_host(addr[0]), int(addr[1])) if addr else None
+        self._learned = False
+
+    @property
+    def partner_learned(self) -> bool:
+        """True once the remote was taken from a received datagram."""
+        return self._learned
+
+    @property
+    def closed(self) -> bool:
+        """True after :meth:`close`."""
+        return self._sock is None
+
+    def _require(self) -> socket.socket:
+        if self._sock is None:
+            raise ValueError("UdpEndpoint is closed")
+        return self._sock
+
+    # -- I/O
+    def send(self, data: bytes) -> None:
+        """Send one datagram to the remote. Never blocks and never raises on network errors
+        (counted in ``stats``); raises ValueError only if the endpoint is closed."""
+        sock = self._require()
+        if self._remote is None:
+            self.stats["no_remote"] += 1
+            return
+        try:
+            n = sock.sendto(data, self._remote)
+        except OSError:
+            # ECONNREFUSED/ECONNRESET (ICMP from an earlier send), EAGAIN (buffer full),
+            # ENETUNREACH, EMSGSIZE, ...: drop and count, as a lossy radio link would.
+            self.stats["send_errors"] += 1
+            return
+        self.stats["sent"] += 1
+        self.stats["bytes_sent"] += n
+
+    def recv_all(self, max_n: int = 1000) -> list[tuple[bytes, Addr]]:
+        """Drain up to ``max_n`` waiting datagrams without blocking: ``[(payload, (host, port))]``
+        in arrival order. Learns the partner from the last one if ``learn_partner``."""
+        sock = self._require()
+        out: list[tuple[bytes, Addr]] = []
+        errors = 0
+        while len(out) < max_n:
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM + 1)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                # Windows reports an earlier ICMP port-unreachable here (and Linux does with
+                # IP_RECVERR). Nothing was received: count it and go on draining, but never
+                # spin on a broken socket.
+                self.stats["recv_errors"] += 1
+                errors += 1
+                if errors >= 64:
+                    break
+                continue
+            src: Addr = (str(addr[0]), int(addr[1]))
+            out.append((data, src))
+            self.stats["received"] += 1
+            self.stats["bytes_received"] += len(data)
+        if out and self._learn:
+            self._remote = out[-1][1]
+            self._learned = True
+        return out
+
+    def fileno(self) -> int:
+        """The socket's file descriptor (for ``select``/``selectors``)."""
+        return self._require().fileno()
+
+    def close(self) -> None:
+        """Close the socket (idempotent)."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def __enter__(self) -> UdpEndpoint:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        sock = getattr(self, "_sock", None)
+        if sock is not None:
+            sock.close()
+
+    def __repr__(self) -> str:
+        if self._sock is None:
+            where = "closed"
+        else:
+            host, port = self.local_address
+            where = f"{host}:{port}"
+        return f"UdpEndpoint(bind={where}, remote={self._remote}, learn_partner={self._learn})"
