@@ -4,6 +4,7 @@ Subcommands:
   scenario check FILE     validate a scenario; print its fault timeline and wind settings
   run SCENARIO            fly a scenario in batch mode; print a Table 3-style row
   observer design         solve, verify and report the NUIO's LMI design
+  router                  a Zenoh router for vehicles and ground stations on several machines
   reproduce               the paper's three scenarios with every controller: report + figures
   demo                    the main demo (currently: the paper's scenario 3 in batch mode)
 
@@ -230,6 +231,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     lmi.configure_parser(odp)
     odp.set_defaults(func=lmi.run_design_command)
+
+    rt = sub.add_parser(
+        "router",
+        help="run a Zenoh router for setups that span machines (docs/zenoh.md)",
+        description="Run an Eclipse Zenoh router (the Python package's router mode). "
+        "See docs/zenoh.md for TLS, user/password and read-only access control.",
+    )
+    from link.router import configure_router_parser, run_router_command
+
+    configure_router_parser(rt)
+    rt.set_defaults(func=run_router_command)
 
     dp = sub.add_parser("demo", help="the main demo")
     dp.set_defaults(func=cmd_demo)
