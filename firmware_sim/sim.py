@@ -331,8 +331,8 @@ class Simulation:
                     f"ref_rows: got shape {np.shape(ref_rows)}; expected ({n_ticks}, {REF_SIZE}) "
                     f"or ({self.N}, {n_ticks}, {REF_SIZE})"
                 )
-            if self.log_capacity is not None:
-                self._check_log_room(end - self.k)
+        if self.log_capacity is not None:  # the kernel must never write past the rolling log
+            self._check_log_room(end - self.k)
         t_wall = time.perf_counter()
         done = 0
         while self.k < end:

@@ -95,3 +95,12 @@ def test_rolling_log_equals_the_full_log():
         s.advance(min(700, s.n_steps - s.k))
         parts.append(s.take_log()[0])
     assert np.array_equal(np.concatenate(parts), full, equal_nan=True)
+
+
+def test_rolling_log_is_never_overrun_without_ref_rows():
+    s = Simulation(sc(), log_capacity=100)
+    s.advance(100)
+    with pytest.raises(RuntimeError, match="rolling log full"):
+        s.advance(1)
+    s.take_log()
+    s.advance(100)

@@ -1,0 +1,167 @@
+"""Real-time benchmark of the vehicle: pacing, CPU, telemetry latency and start-up time.
+
+Starts ``python -m firmware_sim --speed SPEED --log DIR`` as a subprocess on free loopback ports,
+receives every stream with a pymavlink client for ``--duration`` seconds of wall time (sending a
+GCS heartbeat at 1 Hz), stops the vehicle with SIGTERM and reports:
+
+* ``rtf``, ``lateness_p50_us``, ``lateness_p99_us``, ``lateness_max_us``, ``overruns``,
+  ``cpu_percent``: the vehicle's own whole-run loop statistics (its ``events.jsonl`` "stop"
+  record); ``drift_ms``: simulated time minus wall time over the run (0 = no drift);
+* ``latency_p50_us``, ``latency_p99_us``: telemetry latency, from the end of the step that
+  produced an ATTITUDE sample (the ``wall_unix`` column of the state log at tick
+  ``k = time_boot_ms``) to that message's arrival at the client (same machine, same clock);
+* ``startup_s``: process start to the first HEARTBEAT at the client;
+* ``messages_per_s``: messages received per second; ``client_dropped``: sequence gaps seen.
+
+Usage: ``python benchmarks/realtime.py [--duration 60] [--speed 1] [--json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import link.mavlink as lm  # noqa: E402  (sets MAVLINK20 before mavutil)
+from firmware_sim.vehicle import read_state_log  # noqa: E402
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return int(p)
+
+
+def run(duration_s: float, speed: str = "1", rt_priority: int = 0) -> dict[str, float]:
+    """Run the benchmark; returns the figures (see the module docstring)."""
+    port = _free_port()
+    conn = lm.mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+    )
+    with tempfile.TemporaryDirectory(prefix="qftc-rt-") as tmp:
+        t_start = time.time()
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "firmware_sim",
+                "--speed",
+                speed,
+                "--gcs-udp",
+                f"127.0.0.1:{port}",
+                "--bind-gcs",
+                "0",
+                "--no-api",
+                "--log",
+                tmp,
+            ],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        startup = None
+        arrivals: list[tuple[int, float]] = []
+        n_msgs = 0
+        last_hb = 0.0
+        t_end = None
+        try:
+            while True:
+                m = conn.recv_match(blocking=True, timeout=0.05)
+                now = time.time()
+                if m is not None:
+                    n_msgs += 1
+                    typ = m.get_type()
+                    if typ == "HEARTBEAT" and startup is None and m.get_srcSystem() == 1:
+                        startup = now - t_start
+                        t_end = now + duration_s
+                    elif typ == "ATTITUDE":
+                        arrivals.append((int(m.time_boot_ms), now))
+                if now - last_hb > 1.0 and startup is not None:
+                    conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+                    last_hb = now
+                if t_end is None and now - t_start > 60:
+                    raise RuntimeError("no heartbeat from the vehicle within 60 s")
+                if t_end is not None and now >= t_end:
+                    break
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            _out, err = proc.communicate(timeout=15)
+            dropped = 0
+            try:
+                dropped = int(conn.mav_loss)
+            except AttributeError:
+                pass
+            conn.close()
+        if proc.returncode != 0:
+            raise RuntimeError(f"vehicle exited with {proc.returncode}: {err}")
+        stop = {}
+        for line in (Path(tmp) / "events.jsonl").read_text().splitlines():
+            rec = json.loads(line)
+            if rec.get("event") == "stop":
+                stop = rec
+        log = read_state_log(Path(tmp) / "state.bin")
+        k = log["k"].astype(np.int64)
+        wall = log["wall_unix"]
+        idx = {int(v): i for i, v in enumerate(k)}
+        lat = np.array([t - wall[idx[ms]] for ms, t in arrivals if ms in idx]) * 1e6
+    if lat.size == 0:
+        lat = np.array([np.nan])
+    return {
+        "rtf": stop.get("rtf", float("nan")),
+        "lateness_p50_us": stop.get("lateness_p50_us", float("nan")),
+        "lateness_p99_us": stop.get("lateness_p99_us", float("nan")),
+        "lateness_max_us": stop.get("lateness_max_us", float("nan")),
+        "overruns": stop.get("overruns", -1),
+        "cpu_percent": stop.get("cpu_percent", float("nan")),
+        "drift_ms": (
+            stop.get("ticks", 0) * 1e-3 / float(speed if speed != "max" else 1)
+            - stop.get("wall_s", 0.0)
+        )
+        * 1e3
+        if speed != "max"
+        else float("nan"),
+        "latency_p50_us": float(np.percentile(lat, 50)),
+        "latency_p99_us": float(np.percentile(lat, 99)),
+        "startup_s": float(startup) if startup is not None else float("nan"),
+        "messages_per_s": n_msgs / duration_s,
+        "client_dropped": dropped,
+        "duration_s": duration_s,
+        "speed": speed,
+        "rt_priority": rt_priority,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=60.0, help="wall seconds (default 60)")
+    p.add_argument("--speed", default="1", help="vehicle --speed (default 1)")
+    p.add_argument("--rt-priority", type=int, default=0, help="vehicle --rt-priority (default 0)")
+    p.add_argument("--json", action="store_true", help="print JSON only")
+    a = p.parse_args(argv)
+    res = run(a.duration, a.speed, a.rt_priority)
+    if a.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:18} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

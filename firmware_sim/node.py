@@ -1,0 +1,1146 @@
+"""The vehicle's MAVLink 2 node: links, telemetry streams and the services ground tools use.
+
+:class:`MavNode` owns the UDP links of one :class:`~firmware_sim.vehicle.Vehicle` (PX4 SITL's
+layout: a GCS link and an API link), a :class:`link.mavlink.Codec` per link (sequence numbers and
+signing state are per link), the ``.tlog`` writer and every protocol state machine: commands,
+parameters, missions, offboard setpoints, time sync, ping and our fault messages. The vehicle's
+loop calls :meth:`MavNode.poll` before each tick (non-blocking receive and dispatch) and
+:meth:`MavNode.emit` after it (the streams due at this tick, batched into one datagram per link).
+
+Conventions (DESIGN.md sections 2 and 4): MAVLink 2 only, system ``--sysid`` (default 1),
+component 1 (autopilot). Telemetry timestamps (``time_boot_ms``, ``time_usec``) are simulation
+time. Every conversion between the paper frame and NED/FRD goes through :mod:`link.frames`.
+Stream schedules are in simulation ticks (a 50 Hz stream every 20 ticks), so at ``--speed 5`` a
+50 Hz stream arrives at 250 Hz of wall time.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware_sim import kernel as K
+from firmware_sim import vehicle as V
+from firmware_sim.errors import ConfigError
+from firmware_sim.model.faults import ACTUATOR_CHANNELS, SENSOR_CHANNELS, FaultSegment
+from firmware_sim.model.faults import parse_segment as _parse_segment
+from link import frames as fr
+from link.mavlink import Codec, dialect, tlog_write
+from link.udp import UdpEndpoint
+
+mav = dialect()
+
+COMPID = 1
+MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4 = 2, 12
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 3, 4, 5, 6
+PARAM_TYPE_INT32, PARAM_TYPE_REAL32 = 6, 9
+
+CAPABILITIES = (
+    mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+)
+
+# MAV_CMD
+CMD_NAV_WAYPOINT, CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 16, 20, 21, 22
+CMD_DO_SET_MODE, CMD_MISSION_START, CMD_ARM = 176, 300, 400
+CMD_INJECT_FAILURE, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 420, 511, 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+FORCE_DISARM_MAGIC = 21196
+
+# MAV_CMD_INJECT_FAILURE units and types (FAILURE_UNIT, FAILURE_TYPE)
+FAIL_UNIT_GYRO, FAIL_UNIT_GPS, FAIL_UNIT_MOTOR = 0, 4, 101
+FAIL_OK, FAIL_OFF, FAIL_STUCK, FAIL_GARBAGE, FAIL_WRONG = 0, 1, 2, 3, 4
+#: unit -> channels addressed by instance 0 (all) and by instance i (1-based)
+FAIL_UNIT_CHANNELS: dict[int, tuple[str, ...]] = {
+    FAIL_UNIT_GYRO: ("fs1", "fs2", "fs3"),
+    FAIL_UNIT_GPS: ("fs4", "fs5", "fs6"),
+    FAIL_UNIT_MOTOR: ("fa1", "fa2", "fa3", "fa4"),
+}
+#: GARBAGE noise (std, hold [s]) and WRONG bias per unit, in channel units (rad/s, m/s, and
+#: rad/s^2 or m/s^2 for the actuator channels in acceleration units)
+GARBAGE_NOISE = {
+    FAIL_UNIT_GYRO: (0.5, 0.001),
+    FAIL_UNIT_GPS: (1.0, 0.2),
+    FAIL_UNIT_MOTOR: (2.0, 0.01),
+}
+WRONG_BIAS = {FAIL_UNIT_GYRO: 0.2, FAIL_UNIT_GPS: 0.5, FAIL_UNIT_MOTOR: 1.0}
+
+# QFTC enums (link/dialect/quadftc.xml)
+QFTC_KINDS = {
+    1: "bias",
+    2: "loe",
+    3: "stuck",
+    4: "stuck_hold",
+    5: "drift",
+    6: "weierstrass",
+    7: "noise",
+}
+QFTC_KIND_CODE = {v: k for k, v in QFTC_KINDS.items()}
+QFTC_KIND_PARAMS = {
+    "bias": ("value",),
+    "loe": ("fraction",),
+    "stuck": ("value",),
+    "stuck_hold": (),
+    "drift": ("rate",),
+    "weierstrass": ("amplitude",),
+    "noise": ("mean", "std", "hold_s"),
+}
+CHANNELS = ACTUATOR_CHANNELS + SENSOR_CHANNELS
+QFTC_ACCEPTED, QFTC_REJECTED, QFTC_DENIED, QFTC_UNSUPPORTED = 0, 1, 2, 3
+
+# SET_POSITION_TARGET type_mask bits
+TM_X, TM_Y, TM_Z, TM_VX, TM_VY, TM_VZ = 1, 2, 4, 8, 16, 32
+TM_AX, TM_AY, TM_AZ, TM_YAW, TM_YAW_RATE = 64, 128, 256, 1024, 2048
+
+MISSION_ACCEPTED, MISSION_ERROR, MISSION_UNSUPPORTED_FRAME, MISSION_UNSUPPORTED = 0, 1, 2, 3
+MISSION_INVALID_SEQUENCE, MISSION_DENIED = 13, 14
+#: resend a MISSION_REQUEST_INT after this long without the item [s], at most this many times
+MISSION_RETRY_S, MISSION_RETRIES = 0.25, 8
+
+SL = K.LOG_SLICES
+
+
+def _f32_bits_from_int(v: int) -> float:
+    """PARAM_ENCODE_BYTEWISE: an int32 carried in the float field's four bytes."""
+    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def _int_from_param_float(v: float) -> int:
+    """Decode an int32 PARAM_SET value: bytewise (a denormal or zero float, as PX4 tools send)
+    or, failing that, a plain cast (as pymavlink scripts and ArduPilot tools send)."""
+    if v == 0.0 or (math.isfinite(v) and abs(v) < 1.17549435e-38):
+        return struct.unpack("<i", struct.pack("<f", v))[0]
+    return v  # type: ignore[return-value]  # validated as an integer by Params.set
+
+
+@dataclass
+class Link:
+    """One UDP link: its endpoint, codec, per-message intervals [ticks] and upload state."""
+
+    name: str
+    ep: UdpEndpoint
+    codec: Codec
+    intervals: dict[int, int] = field(default_factory=dict)  # msgid -> ticks (0 = off)
+    last_cmd: dict[tuple[int, int], tuple[tuple, float, int]] = field(default_factory=dict)
+    last_signing_stats: tuple[int, int, int] = (0, 0, 0)
+
+
+@dataclass
+class Upload:
+    """A mission upload in progress on one link."""
+
+    link: Link
+    sysid: int
+    compid: int
+    count: int
+    items: list[Any]
+    next_seq: int = 0
+    last_request_wall: float = 0.0
+    retries: int = 0
+
+
+class MavNode:
+    """The MAVLink side of a vehicle (see the module docstring).
+
+    Args:
+        veh: the vehicle; its config names the ports, sysid, signing key, home and log dir.
+    """
+
+    def __init__(self, veh: V.Vehicle) -> None:
+        self.veh = veh
+        cfg = veh.cfg
+        self.sysid = cfg.sysid
+        self.key = cfg.signing_key
+        self.links: list[Link] = []
+        self.home = cfg.home
+        self._tlog = None
+        self._msg_cache: dict[int, Any] = {}
+        self._cache_k = -1
+        self.uploads: dict[int, Upload] = {}
+        # per sender: (item count, result) of the last finished upload, to re-send a lost ack
+        self._last_upload: dict[int, tuple[int, int]] = {}
+        self._warned: set[str] = set()
+        self._fault_acks: dict[tuple, Any] = {}
+        self.signing_rejections = 0
+        try:
+            for name, bind, remote in (
+                ("GCS", cfg.bind_gcs, cfg.gcs_udp),
+                ("API", cfg.bind_api, cfg.api_udp),
+            ):
+                if bind is None:
+                    continue
+                ep = UdpEndpoint(bind, remote, learn_partner=True)
+                codec = Codec(self.sysid, COMPID, self.key, link_id=len(self.links))
+                lk = Link(name, ep, codec)
+                self._default_intervals(lk)
+                self.links.append(lk)
+        except OSError:
+            self.close()
+            raise
+        veh.params.on_change.append(self._param_changed)
+        if cfg.log_dir is not None:
+            self._tlog = open(Path(cfg.log_dir) / "vehicle.tlog", "ab")
+            self._tlog_buf = io.BytesIO()  # records since the last flush (see flush)
+        hx, hy, hz = veh.home_paper
+        n, e, d = fr.pos_paper_to_ned(hx, hy, hz)
+        self.home_ned = (n, e, d)
+        self.home_global = fr.ned_to_global(n, e, d, *self.home)
+
+    # ---- set-up ------------------------------------------------------------------------------
+    def _ticks(self, hz: float) -> int:
+        return 0 if hz <= 0 else max(1, round(1.0 / (hz * self.veh.dt)))
+
+    def _default_intervals(self, lk: Link) -> None:
+        for _name, (mid, _hz, pname) in V.STREAMS.items():
+            lk.intervals[mid] = self._ticks(self.veh.params[pname])
+
+    def _param_changed(self, name: str, value: float) -> None:
+        for _sname, (mid, _hz, pname) in V.STREAMS.items():
+            if pname == name:
+                for lk in self.links:
+                    lk.intervals[mid] = self._ticks(value)
+
+    def describe_ports(self) -> str:
+        """The bind/send table printed at start."""
+        rows = [
+            "link  binds (UDP)            sends to",
+            "----  ----------------------  ----------------------",
+        ]
+        for lk in self.links:
+            h, p = lk.ep.local_address
+            r = lk.ep.remote
+            rows.append(
+                f"{lk.name:4}  {h + ':' + str(p):22}  "
+                f"{(r[0] + ':' + str(r[1])) if r else '(first peer)':22}"
+            )
+        rows.append(
+            f"sysid {self.sysid} compid {COMPID}, MAVLink 2"
+            + (", signing required" if self.key else "")
+            + "; replies go to the last peer heard on each link"
+        )
+        return "\n".join(rows)
+
+    @property
+    def ports(self) -> dict[str, tuple[str, int]]:
+        """Bound addresses by link name (GCS, API)."""
+        return {lk.name: lk.ep.local_address for lk in self.links}
+
+    # ---- I/O ---------------------------------------------------------------------------------
+    def _send(self, lk: Link, msgs: list[Any]) -> None:
+        if not msgs or lk.ep.closed:
+            return
+        data = b"".join(lk.codec.encode(m) for m in msgs)
+        lk.ep.send(data)
+        if self._tlog is not None:
+            tlog_write(self._tlog_buf, data, time.time())
+
+    def reply(self, lk: Link, *msgs: Any) -> None:
+        self._send(lk, list(msgs))
+
+    def broadcast(self, *msgs: Any) -> None:
+        for lk in self.links:
+            self._send(lk, list(msgs))
+
+    def poll(self) -> None:
+        """Receive and handle everything waiting on every link (non-blocking)."""
+        for lk in self.links:
+            if lk.ep.closed:
+                continue
+            for data, _addr in lk.ep.recv_all():
+                if self._tlog is not None:
+                    try:
+                        tlog_write(self._tlog_buf, data, time.time())
+                    except ValueError:
+                        pass  # not whole MAVLink packets: nothing for the tlog
+                for m in lk.codec.parse(data):
+                    try:
+                        self.handle(lk, m)
+                    except Exception as e:  # a bad message must never stop the loop
+                        self.veh.event("handler_error", msg=m.get_type(), error=repr(e))
+            st = lk.codec.stats
+            sig = (st["unsigned_rejected"], st["bad_signature"], st["replay_rejected"])
+            if sig != lk.last_signing_stats:
+                d = [a - b for a, b in zip(sig, lk.last_signing_stats, strict=True)]
+                lk.last_signing_stats = sig
+                self.signing_rejections += sum(d)
+                self.veh.event(
+                    "signing_reject",
+                    link=lk.name,
+                    unsigned=d[0],
+                    bad_signature=d[1],
+                    replay=d[2],
+                    total=self.signing_rejections,
+                )
+                if "sign" not in self._warned or self.veh.sim.k % 5000 == 0:
+                    self._warned.add("sign")
+                    self.veh.say(V.SEV_WARNING, f"Rejected {sum(d)} unsigned/bad-signed msg(s)")
+        if self.uploads:
+            self._mission_retries()
+
+    def flush(self) -> None:
+        """Hand the tlog records buffered since the last call to the vehicle's writer thread."""
+        if self._tlog is None:
+            return
+        data = self._tlog_buf.getvalue()
+        self._tlog_buf = io.BytesIO()
+        w = self.veh.writer
+        if w is not None:
+            w.put(self._tlog, data)
+        else:
+            self._tlog.write(data)
+            self._tlog.flush()
+
+    def close(self) -> None:
+        for lk in self.links:
+            lk.ep.close()
+        if self._tlog is not None:
+            self._tlog.write(self._tlog_buf.getvalue())
+            self._tlog.close()
+            self._tlog = None
+
+    # ---- telemetry ---------------------------------------------------------------------------
+    def emit(self) -> None:
+        """Send the streams due at this tick and queued STATUSTEXTs, one datagram per link."""
+        veh = self.veh
+        k = veh.sim.k - 1  # the tick just stepped: the first tick emits every stream
+        texts = []
+        while veh.events:
+            sev, txt = veh.events.popleft()
+            texts.extend(self._statustext(sev, txt))
+        cache: dict[int, Any] = {}
+        for lk in self.links:
+            out = list(texts)
+            for mid, every in lk.intervals.items():
+                if every and k % every == 0:
+                    m = cache.get(mid)
+                    if m is None:
+                        m = cache[mid] = self.build(mid)
+                    if m is not None:
+                        out.append(m)
+            e5 = lk.intervals.get(54005, 0)
+            if veh.fault_status_changed and not (e5 and k % e5 == 0):
+                if 54005 not in cache:
+                    cache[54005] = self.build(54005)
+                out.append(cache[54005])
+            if out:
+                self._send(lk, out)
+        veh.fault_status_changed = False
+
+    def _statustext(self, sev: int, text: str) -> list[Any]:
+        b = text.encode("ascii", errors="replace")
+        if len(b) <= 50:
+            return [mav.MAVLink_statustext_message(sev, b, 0, 0)]
+        self._st_id = getattr(self, "_st_id", 0) % 65535 + 1
+        return [
+            mav.MAVLink_statustext_message(sev, b[i : i + 50], self._st_id, j)
+            for j, i in enumerate(range(0, len(b), 50))
+        ]
+
+    def build(self, mid: int) -> Any:
+        """Build message ``mid`` from the vehicle's current state (None if not available)."""
+        veh = self.veh
+        sim = veh.sim
+        t = veh.t
+        ms = round(t * 1000.0)
+        us = round(t * 1e6)
+        row = veh.last_row
+        x = sim.x[0]
+        if mid == 0:
+            return self._heartbeat()
+        if mid == 1:
+            return self._sys_status()
+        if mid in (30, 31):
+            roll, pitch, yaw = fr.att_paper_to_frd(x[0], x[2], x[4])
+            rd, pd, yd = fr.rates_paper_to_frd(x[1], x[3], x[5])
+            p, q, r = fr.euler_rates_to_body_rates(roll, pitch, rd, pd, yd)
+            if mid == 30:
+                return mav.MAVLink_attitude_message(ms, roll, pitch, yaw, p, q, r)
+            qw, qx, qy, qz = fr.quaternion_frd(roll, pitch, yaw)
+            return mav.MAVLink_attitude_quaternion_message(
+                ms, qw, qx, qy, qz, p, q, r, [0.0, 0.0, 0.0, 0.0]
+            )
+        if mid in (24, 32, 33):
+            n, e, d = fr.pos_paper_to_ned(x[6], x[8], x[10])
+            vn, ve, vd = fr.vel_paper_to_ned(x[7], x[9], x[11])
+            if mid == 32:
+                return mav.MAVLink_local_position_ned_message(ms, n, e, d, vn, ve, vd)
+            lat, lon, alt = fr.ned_to_global(n, e, d, *self.home)
+            yaw = fr.att_paper_to_frd(0.0, 0.0, x[4])[2]
+            hdg = round(math.degrees(yaw) * 100.0) % 36000
+            if mid == 33:
+                return mav.MAVLink_global_position_int_message(
+                    ms,
+                    round(lat * 1e7),
+                    round(lon * 1e7),
+                    round(alt * 1000.0),
+                    round((alt - self.home[2]) * 1000.0),
+                    round(vn * 100),
+                    round(ve * 100),
+                    round(vd * 100),
+                    hdg,
+                )
+            vel = round(math.hypot(vn, ve) * 100.0)
+            cog = round(math.degrees(math.atan2(ve, vn)) * 100.0) % 36000 if vel > 0 else 65535
+            return mav.MAVLink_gps_raw_int_message(
+                us,
+                3,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round(alt * 1000.0),
+                80,
+                120,
+                vel,
+                cog,
+                12,
+            )
+        if mid == 36:
+            om = row[SL["omega"]]
+            omax = veh.scenario.truth.omega_max
+            pwm = (
+                [
+                    int(1000 + 1000 * min(max(o / omax, 0.0), 1.0)) if math.isfinite(o) else 0
+                    for o in om
+                ]
+                if veh.armed
+                else [1000] * 4
+            )
+            return mav.MAVLink_servo_output_raw_message(us & 0xFFFFFFFF, 0, *pwm, *([0] * 4))
+        if mid == 42:
+            total = len(veh.mission.points)
+            return mav.MAVLink_mission_current_message(
+                min(veh.mission_current, max(total - 1, 0)), total, 0, 0
+            )
+        if mid == 85:
+            ref = veh.ref_row
+            n, e, d = fr.pos_paper_to_ned(ref[0], ref[1], ref[2])
+            vn, ve, vd = fr.vel_paper_to_ned(ref[3], ref[4], ref[5])
+            an, ae, ad = fr.vel_paper_to_ned(ref[6], ref[7], ref[8])
+            yaw = fr.att_paper_to_frd(0.0, 0.0, ref[15])[2]
+            yaw_rate = fr.rates_paper_to_frd(0.0, 0.0, ref[16])[2]
+            return mav.MAVLink_position_target_local_ned_message(
+                ms, mav.MAV_FRAME_LOCAL_NED, 0, n, e, d, vn, ve, vd, an, ae, ad, yaw, yaw_rate
+            )
+        if mid == 242:
+            lat, lon, alt = self.home_global
+            n, e, d = self.home_ned
+            return mav.MAVLink_home_position_message(
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round(alt * 1000.0),
+                n,
+                e,
+                d,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                us,
+            )
+        if mid == 245:
+            return mav.MAVLink_extended_sys_state_message(0, veh.landed_state())
+        if mid == 54000:
+            est = sim.est[0]
+            return mav.MAVLink_qftc_fault_estimate_message(
+                us, list(est[12:16]), list(est[16:22]), list(est[22:26]), list(est[26:32])
+            )
+        if mid == 54001:
+            units = 0
+            segs = sim.faults[0].segments
+            for i in veh.active_fault_ids:
+                s = segs[i]
+                if s.is_actuator and s.units == "input":
+                    units |= 1 << s.channel_index
+            return mav.MAVLink_qftc_fault_truth_message(
+                us,
+                list(np.nan_to_num(row[SL["fa"]])),
+                list(np.nan_to_num(row[SL["fs"]])),
+                list(np.nan_to_num(row[SL["d0"]])),
+                units,
+            )
+        if mid == 54005:
+            return self._fault_status(us)
+        if mid == 54006:
+            c = sim.ctrl_out[0]
+            sat = row[SL["sat"]][0]
+            return mav.MAVLink_qftc_controller_state_message(
+                us,
+                list(c[3:15]),
+                list(c[15:21]),
+                c[0],
+                c[1],
+                c[2],
+                int(sat) & 0xFF if math.isfinite(sat) else 0,
+            )
+        if mid == 54007:
+            s = veh.stats.last
+            return mav.MAVLink_qftc_loop_stats_message(
+                us,
+                s["rtf"],
+                s["lateness_p50_us"],
+                s["lateness_p99_us"],
+                s["lateness_max_us"],
+                int(s["overruns"]),
+                s["cpu_percent"],
+                veh.cfg.speed,
+            )
+        if mid == 148:
+            return mav.MAVLink_autopilot_version_message(
+                CAPABILITIES,
+                0x01000000 | 0xFF,
+                0,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
+                0x5146544300000000 | self.sysid,
+                [0] * 18,
+            )
+        return None
+
+    def _heartbeat(self) -> Any:
+        veh = self.veh
+        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mav.MAV_MODE_FLAG_SAFETY_ARMED if veh.armed else 0
+        )
+        if veh.failsafe is not None and not veh.armed:
+            status = MAV_STATE_EMERGENCY
+        elif veh.armed:
+            status = MAV_STATE_CRITICAL if veh._dl_lost_since is not None else MAV_STATE_ACTIVE
+        else:
+            status = MAV_STATE_STANDBY
+        return mav.MAVLink_heartbeat_message(
+            MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, V.custom_mode(veh.mode), status, 3
+        )
+
+    def _sys_status(self) -> Any:
+        veh = self.veh
+        S = mav
+        present = (
+            S.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | S.MAV_SYS_STATUS_SENSOR_GPS
+            | S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | S.MAV_SYS_STATUS_GEOFENCE
+            | S.MAV_SYS_STATUS_AHRS
+            | S.MAV_SYS_STATUS_PREARM_CHECK
+        )
+        health = present
+        segs = veh.sim.faults[0].segments
+        chans = {segs[i].channel for i in veh.active_fault_ids}
+        if chans & {"fs1", "fs2", "fs3"}:
+            health &= ~S.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        if chans & {"fs4", "fs5", "fs6"}:
+            health &= ~S.MAV_SYS_STATUS_SENSOR_GPS
+        if chans & set(ACTUATOR_CHANNELS):
+            health &= ~S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        if veh.failsafe is not None:
+            health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
+        load = min(1000, round(veh.stats.last["cpu_percent"] * 10))
+        errs = sum(lk.codec.stats["bad_crc"] + lk.codec.stats["bad_frames"] for lk in self.links)
+        return mav.MAVLink_sys_status_message(
+            present, present, health, load, 16000, -1, -1, 0, min(errs, 65535), 0, 0, 0, 0, 0, 0, 0
+        )
+
+    def _fault_status(self, us: int) -> Any:
+        veh = self.veh
+        f = veh.sim.faults[0]
+        types = [0] * 10
+        onset = [math.nan] * 10
+        for i in veh.active_fault_ids:
+            s = f.segments[i]
+            j = CHANNELS.index(s.channel)
+            if math.isnan(onset[j]) or s.start_s >= onset[j]:
+                types[j] = QFTC_KIND_CODE[s.kind]
+                onset[j] = s.start_s
+        return mav.MAVLink_qftc_fault_status_message(us, len(veh.active_fault_ids), types, onset)
+
+    def mission_item_reached(self, seq: int) -> None:
+        self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
+
+    # ---- dispatch ----------------------------------------------------------------------------
+    def _for_us(self, m: Any) -> bool:
+        ts = getattr(m, "target_system", 0)
+        tc = getattr(m, "target_component", 0)
+        return ts in (0, self.sysid) and tc in (0, COMPID)
+
+    def handle(self, lk: Link, m: Any) -> None:
+        """Handle one accepted incoming message."""
+        t = m.get_type()
+        if t == "HEARTBEAT":
+            if m.get_srcSystem() != self.sysid:
+                self.veh.gcs_heartbeat()
+            return
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            if self._for_us(m):
+                self._command(lk, m)
+        elif t == "PARAM_REQUEST_LIST":
+            if self._for_us(m):
+                self.reply(lk, *[self._param_value(i) for i in range(len(V.PARAMS))])
+        elif t == "PARAM_REQUEST_READ":
+            if self._for_us(m):
+                self._param_read(lk, m)
+        elif t == "PARAM_SET":
+            if self._for_us(m):
+                self._param_set(lk, m)
+        elif t.startswith("MISSION_"):
+            if self._for_us(m):
+                self._mission(lk, m)
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            if self._for_us(m):
+                self._setpoint(m)
+        elif t == "TIMESYNC":
+            if m.tc1 == 0:
+                self.reply(lk, mav.MAVLink_timesync_message(round(self.veh.t * 1e9), m.ts1))
+        elif t == "PING":
+            if m.target_system == 0 and m.target_component == 0:
+                self.reply(
+                    lk,
+                    mav.MAVLink_ping_message(
+                        m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()
+                    ),
+                )
+        elif t == "QFTC_FAULT_INJECT":
+            if self._for_us(m):
+                self._qftc_inject(lk, m)
+        elif t == "QFTC_FAULT_CLEAR":
+            if self._for_us(m):
+                self._qftc_clear(lk, m)
+        elif t == "SETUP_SIGNING":
+            if self._for_us(m):
+                self._setup_signing(lk, m)
+
+    # ---- commands ----------------------------------------------------------------------------
+    def _ack(self, lk: Link, m: Any, cmd: int, result: int, text: str = "") -> None:
+        if text:
+            self.veh.say(V.SEV_WARNING if result else V.SEV_INFO, text)
+        self.reply(
+            lk,
+            mav.MAVLink_command_ack_message(
+                cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+            ),
+        )
+
+    def _command(self, lk: Link, m: Any) -> None:
+        cmd = int(m.command)
+        if m.get_type() == "COMMAND_LONG":
+            p = [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
+            frame = None
+        else:
+            p = [m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z]
+            frame = m.frame
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        key = (cmd, tuple(np.nan_to_num(np.array(p, dtype=float), nan=1.5e38)), frame)
+        now = time.perf_counter()
+        last = lk.last_cmd.get(src)
+        # Retransmissions (MAVLink command protocol): a COMMAND_LONG with confirmation > 0
+        # repeats the sender's last command, however long ago; confirmation 0 is a new command,
+        # even if identical. COMMAND_INT has no confirmation field: an identical one within a
+        # second counts as a retransmission. Either is acknowledged again with the first
+        # answer and never applied twice.
+        if last is not None and last[0] == key:
+            if m.get_type() == "COMMAND_LONG":
+                retransmission = int(m.confirmation) > 0
+            else:
+                retransmission = now - last[1] < 1.0
+            if retransmission:
+                self.reply(lk, mav.MAVLink_command_ack_message(cmd, last[2], 0, 0, *src))
+                return
+        self._current_link = lk
+        result, text, after = self._do_command(cmd, p, frame)
+        lk.last_cmd[src] = (key, now, result)
+        self.veh.event(
+            "command",
+            link=lk.name,
+            command=cmd,
+            params=[float(v) for v in p],
+            result=result,
+            text=text,
+        )
+        self._ack(lk, m, cmd, result, text)
+        for msg in after:
+            self.reply(lk, msg)
+
+    def _do_command(self, cmd: int, p: list[float], frame: int | None) -> tuple[int, str, list]:
+        veh = self.veh
+        if cmd == CMD_ARM:
+            if p[0] not in (0.0, 1.0):
+                return V.RESULT_DENIED, "", []
+            r, txt = veh.arm(
+                p[0] == 1.0,
+                force=round(p[1]) == FORCE_DISARM_MAGIC if math.isfinite(p[1]) else False,
+            )
+            return r, txt, []
+        if cmd == CMD_NAV_TAKEOFF:
+            alt = p[6]
+            if frame is None or frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
+                rel = None if not math.isfinite(alt) else alt - self.home[2]  # AMSL
+            else:
+                rel = None if not math.isfinite(alt) else alt  # relative frames
+            r, txt = veh.takeoff(rel)
+            return r, txt, []
+        if cmd == CMD_NAV_LAND:
+            r, txt = veh.land()
+            return r, txt, []
+        if cmd == CMD_DO_SET_MODE:
+            base = int(p[0]) if math.isfinite(p[0]) else 0
+            if not base & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return V.RESULT_UNSUPPORTED, "", []
+            main = int(p[1]) if math.isfinite(p[1]) else 0
+            sub = int(p[2]) if math.isfinite(p[2]) else 0
+            mode = V.mode_from_px4(main, sub)
+            if mode is None:
+                return V.RESULT_UNSUPPORTED, f"Mode {main}/{sub} unsupported", []
+            r, txt = veh.set_mode(mode)
+            return r, txt, []
+        if cmd == CMD_MISSION_START:
+            r, txt = veh.set_mode(V.MODE_MISSION)
+            return r, txt, []
+        if cmd == CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(p)
+        if cmd == CMD_REQUEST_MESSAGE:
+            mid = int(p[0]) if math.isfinite(p[0]) else -1
+            if mid == 148 or mid in {v[0] for v in V.STREAMS.values()}:
+                msg = self.build(mid)
+                if msg is not None:
+                    return V.RESULT_ACCEPTED, "", [msg]
+            return V.RESULT_UNSUPPORTED, "", []
+        if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return V.RESULT_ACCEPTED, "", [self.build(148)]
+        if cmd == CMD_INJECT_FAILURE:
+            return self._inject_failure(p)
+        return V.RESULT_UNSUPPORTED, "", []
+
+    def _set_interval(self, p: list[float]) -> tuple[int, str, list]:
+        mid = int(p[0]) if math.isfinite(p[0]) else -1
+        known = {v[0]: v for v in V.STREAMS.values()}
+        if mid not in known or not math.isfinite(p[1]):
+            return V.RESULT_UNSUPPORTED if mid not in known else V.RESULT_DENIED, "", []
+        us = p[1]
+        if us == -1:
+            ticks = 0
+        elif us == 0:
+            ticks = self._ticks(known[mid][1])
+        elif us > 0:
+            ticks = max(1, round(us * 1e-6 / self.veh.dt))
+        else:
+            return V.RESULT_DENIED, "", []
+        for lk in self.links:
+            if lk is self._current_link:
+                lk.intervals[mid] = ticks
+        return V.RESULT_ACCEPTED, "", []
+
+    _current_link: Link | None = None
+
+    # ---- MAV_CMD_INJECT_FAILURE --------------------------------------------------------------
+    def _inject_failure(self, p: list[float]) -> tuple[int, str, list]:
+        veh = self.veh
+        if veh.params["SYS_FAILURE_EN"] != 1:
+            return V.RESULT_DENIED, "Failure injection disabled (SYS_FAILURE_EN 0)", []
+        if not all(math.isfinite(v) for v in p[:3]):
+            return V.RESULT_DENIED, "", []
+        unit, ftype, inst = int(p[0]), int(p[1]), int(p[2])
+        chans_all = FAIL_UNIT_CHANNELS.get(unit)
+        if chans_all is None or ftype not in (
+            FAIL_OK,
+            FAIL_OFF,
+            FAIL_STUCK,
+            FAIL_GARBAGE,
+            FAIL_WRONG,
+        ):
+            return V.RESULT_UNSUPPORTED, "", []
+        if unit == FAIL_UNIT_MOTOR:
+            if not 0 <= inst <= 4:
+                return V.RESULT_UNSUPPORTED, "", []
+            chans = chans_all if inst == 0 else (chans_all[inst - 1],)
+        else:
+            if inst not in (0, 1):
+                return V.RESULT_UNSUPPORTED, "", []
+            chans = chans_all
+        if ftype == FAIL_OK:
+            n = sum(veh.sim.clear_faults(c) for c in chans)
+            veh.say(V.SEV_NOTICE, f"Failure cleared: {','.join(chans)} ({n})")
+            veh.fault_status_changed = True
+            return V.RESULT_ACCEPTED, "", []
+        segs = []
+        t = veh.t
+        for c in chans:
+            d: dict[str, Any] = {"channel": c, "start_s": t}
+            if ftype == FAIL_OFF:
+                d.update(
+                    {"type": "loe", "fraction": 1.0, "units": "input"}
+                    if c[1] == "a"
+                    else {"type": "stuck", "value": 0.0}
+                )
+            elif ftype == FAIL_STUCK:
+                d["type"] = "stuck_hold"
+            elif ftype == FAIL_GARBAGE:
+                std, hold = GARBAGE_NOISE[unit]
+                d.update({"type": "noise", "mean": 0.0, "std": std, "hold_s": hold})
+            else:
+                d.update({"type": "bias", "value": WRONG_BIAS[unit]})
+            segs.append(_parse_segment(d, "MAV_CMD_INJECT_FAILURE", c))
+        try:
+            from firmware_sim.model.faults import check_overlaps
+
+            check_overlaps([*veh.sim.faults[0].segments, *segs], "MAV_CMD_INJECT_FAILURE")
+        except ConfigError as e:
+            return V.RESULT_FAILED, f"Failure refused: {e}"[:150], []
+        for s in segs:
+            veh.inject_fault(s)
+        return V.RESULT_ACCEPTED, "", []
+
+    # ---- our fault messages ------------------------------------------------------------------
+    def _qftc_ack(self, lk: Link, req: int, result: int, seg_id: int, reason: str) -> Any:
+        msg = mav.MAVLink_qftc_fault_ack_message(
+            req, result, seg_id, reason.encode("ascii", "replace")[:50]
+        )
+        self.reply(lk, msg)
+        return msg
+
+    def _qftc_inject(self, lk: Link, m: Any) -> None:
+        veh = self.veh
+        content = (m.get_srcSystem(), m.request_id, bytes(m.get_payload()))
+        if content in self._fault_acks:
+            self.reply(lk, self._fault_acks[content])
+            return
+        if m.channel >= len(CHANNELS):
+            ack = self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, f"bad channel {m.channel}")
+            self._fault_acks[content] = ack
+            return
+        kind = QFTC_KINDS.get(m.fault_type)
+        if kind is None:
+            ack = self._qftc_ack(
+                lk, m.request_id, QFTC_REJECTED, 0, f"bad fault_type {m.fault_type}"
+            )
+            self._fault_acks[content] = ack
+            return
+        ch = CHANNELS[m.channel]
+        start = veh.t if math.isnan(m.start_s) else float(m.start_s)
+        dur = float(m.duration_s)
+        d: dict[str, Any] = {"channel": ch, "type": kind, "start_s": start}
+        if math.isfinite(dur):
+            d["end_s"] = start + dur
+        for name in QFTC_KIND_PARAMS[kind]:
+            d[name] = float(getattr(m, name))
+        if kind == "drift":
+            d["time_origin"] = "run_start" if m.time_origin == 1 else "onset"
+        if ch.startswith("fa"):
+            d["units"] = "input" if m.units == 1 else "acceleration"
+        try:
+            seg = _parse_segment(d, "QFTC_FAULT_INJECT", f"request {m.request_id}")
+            if seg.start_s < veh.t:
+                seg = FaultSegment(
+                    **{**seg.__dict__, "start_s": veh.t, "end_s": seg.end_s + (veh.t - seg.start_s)}
+                )
+            idx = veh.inject_fault(seg)
+        except (ConfigError, ValueError) as e:
+            # the ack has 50 characters: lead with the problem, then the key (the full text
+            # goes to the event log)
+            reason = f"{e.problem} ({e.key})" if isinstance(e, ConfigError) else str(e)
+            veh.event("fault_reject", request=m.request_id, reason=str(e))
+            ack = self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, reason)
+        else:
+            ack = self._qftc_ack(lk, m.request_id, QFTC_ACCEPTED, idx, seg.describe())
+        self._fault_acks[content] = ack
+        if len(self._fault_acks) > 1000:
+            self._fault_acks.pop(next(iter(self._fault_acks)))
+
+    def _qftc_clear(self, lk: Link, m: Any) -> None:
+        # a retransmitted clear (same sender, request id and content) is acknowledged again
+        # with the first answer, not run a second time
+        content = ("clear", m.get_srcSystem(), m.request_id, bytes(m.get_payload()))
+        if content in self._fault_acks:
+            self.reply(lk, self._fault_acks[content])
+            return
+        self._fault_acks[content] = self._qftc_clear_once(lk, m)
+        if len(self._fault_acks) > 1000:
+            self._fault_acks.pop(next(iter(self._fault_acks)))
+
+    def _qftc_clear_once(self, lk: Link, m: Any) -> Any:
+        if m.channel == 255:
+            ch = None
+        elif m.channel < len(CHANNELS):
+            ch = CHANNELS[m.channel]
+        else:
+            return self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, f"bad channel {m.channel}")
+        n = self.veh.clear_faults(ch)
+        return self._qftc_ack(lk, m.request_id, QFTC_ACCEPTED, n, f"cleared {n}")
+
+    # ---- parameters --------------------------------------------------------------------------
+    def _param_value(self, i: int) -> Any:
+        spec = V.PARAMS[i]
+        v = self.veh.params[spec.name]
+        if spec.kind == "int":
+            val, ptype = _f32_bits_from_int(int(v)), PARAM_TYPE_INT32
+        else:
+            val, ptype = float(v), PARAM_TYPE_REAL32
+        return mav.MAVLink_param_value_message(spec.name.encode(), val, ptype, len(V.PARAMS), i)
+
+    @staticmethod
+    def _pid(m: Any) -> str:
+        pid = m.param_id
+        if isinstance(pid, bytes):
+            pid = pid.decode("ascii", "replace")
+        return pid.rstrip("\x00")
+
+    def _param_read(self, lk: Link, m: Any) -> None:
+        if m.param_index >= 0:
+            if m.param_index < len(V.PARAMS):
+                self.reply(lk, self._param_value(m.param_index))
+            return
+        i = V.PARAM_INDEX.get(self._pid(m))
+        if i is not None:
+            self.reply(lk, self._param_value(i))
+
+    def _param_set(self, lk: Link, m: Any) -> None:
+        veh = self.veh
+        name = self._pid(m)
+        i = V.PARAM_INDEX.get(name)
+        if i is None:
+            veh.event("param_refused", name=name, reason="unknown")
+            return  # PX4 stays silent for unknown names
+        spec = V.PARAMS[i]
+        v = float(m.param_value)
+        if spec.kind == "int":
+            v = float(_int_from_param_float(v))
+        ok, why = veh.params.set(name, v)
+        if not ok:
+            veh.say(V.SEV_WARNING, f"PARAM_SET refused: {why}")
+            veh.event("param_refused", name=name, value=v, reason=why)
+        else:
+            veh.event("param_set", name=name, value=v)
+        self.broadcast(self._param_value(i))
+
+    # ---- mission protocol --------------------------------------------------------------------
+    def _mission(self, lk: Link, m: Any) -> None:
+        t = m.get_type()
+        mtype = getattr(m, "mission_type", 0)
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        veh = self.veh
+        if t == "MISSION_REQUEST_LIST":
+            n = len(veh.mission.raw) if mtype == 0 else 0
+            self.reply(lk, mav.MAVLink_mission_count_message(*src, n, mtype))
+        elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            items = veh.mission.raw if mtype == 0 else []
+            if 0 <= m.seq < len(items):
+                it = items[m.seq]
+                self.reply(
+                    lk,
+                    mav.MAVLink_mission_item_int_message(
+                        *src,
+                        m.seq,
+                        it.frame,
+                        it.command,
+                        0,
+                        it.autocontinue,
+                        it.param1,
+                        it.param2,
+                        it.param3,
+                        it.param4,
+                        it.x,
+                        it.y,
+                        it.z,
+                        0,
+                    ),
+                )
+            else:
+                self.reply(
+                    lk, mav.MAVLink_mission_ack_message(*src, MISSION_INVALID_SEQUENCE, mtype)
+                )
+        elif t == "MISSION_COUNT":
+            if mtype != 0:
+                self.reply(
+                    lk,
+                    mav.MAVLink_mission_ack_message(
+                        *src, MISSION_ACCEPTED if m.count == 0 else MISSION_UNSUPPORTED, mtype
+                    ),
+                )
+                return
+            if m.count == 0:
+                veh.mission = V.Mission()
+                self.reply(lk, mav.MAVLink_mission_ack_message(*src, MISSION_ACCEPTED, 0))
+                return
+            up = Upload(lk, src[0], src[1], int(m.count), [])
+            self.uploads[src[0]] = up
+            self._request_item(up)
+        elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            up = self.uploads.get(src[0])
+            if up is None and mtype == 0:
+                done = self._last_upload.get(src[0])
+                if done is not None and m.seq == done[0] - 1:
+                    # our MISSION_ACK was lost and the sender re-sent its last item: ack again
+                    self.reply(lk, mav.MAVLink_mission_ack_message(*src, done[1], 0))
+                return
+            if up is None or mtype != 0:
+                return
+            if m.seq != up.next_seq:
+                if m.seq < up.next_seq:
+                    return  # a duplicate
+                self._request_item(up)
+                return
+            if t == "MISSION_ITEM" and m.frame in (0, 3):  # float lat/lon in degrees
+                m = _ItemInt(m)
+            up.items.append(m)
+            up.next_seq += 1
+            up.retries = 0
+            if up.next_seq < up.count:
+                self._request_item(up)
+                return
+            del self.uploads[src[0]]
+            res, mission = self._parse_mission(up.items)
+            self._last_upload[src[0]] = (up.count, res)
+            if res == MISSION_ACCEPTED:
+                veh.mission = mission
+                veh.say(V.SEV_INFO, f"Mission uploaded: {len(up.items)} items")
+            self.reply(lk, mav.MAVLink_mission_ack_message(*src, res, 0))
+        elif t == "MISSION_CLEAR_ALL":
+            if mtype == 0:
+                veh.mission = V.Mission()
+            self.reply(lk, mav.MAVLink_mission_ack_message(*src, MISSION_ACCEPTED, mtype))
+        elif t == "MISSION_SET_CURRENT":
+            self.reply(lk, self.build(42))
+
+    def _request_item(self, up: Upload) -> None:
+        up.last_request_wall = time.perf_counter()
+        self.reply(
+            up.link, mav.MAVLink_mission_request_int_message(up.sysid, up.compid, up.next_seq, 0)
+        )
+
+    def _mission_retries(self) -> None:
+        now = time.perf_counter()
+        for sysid, up in list(self.uploads.items()):
+            if now - up.last_request_wall > MISSION_RETRY_S:
+                up.retries += 1
+                if up.retries > MISSION_RETRIES:
+                    del self.uploads[sysid]
+                    self.reply(
+                        up.link,
+                        mav.MAVLink_mission_ack_message(up.sysid, up.compid, MISSION_ERROR, 0),
+                    )
+                else:
+                    self._request_item(up)
+
+    def _parse_mission(self, items: list[Any]) -> tuple[int, V.Mission]:
+        veh = self.veh
+        mis = V.Mission(raw=list(items))
+        last = tuple(veh.ref_row[0:3]) if veh.armed else veh._state_pos()
+        for it in items:
+            cmd, frame = int(it.command), int(it.frame)
+            if cmd not in (CMD_NAV_WAYPOINT, CMD_NAV_TAKEOFF, CMD_NAV_LAND, CMD_NAV_RTL):
+                return MISSION_UNSUPPORTED, mis
+            if cmd == CMD_NAV_RTL:
+                mis.points.append((veh.home_paper[0], veh.home_paper[1], last[2]))
+                mis.land_at_end = True
+                break
+            if frame in (mav.MAV_FRAME_LOCAL_NED,):
+                n, e, d = it.x * 1e-4, it.y * 1e-4, it.z
+            elif frame in (
+                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mav.MAV_FRAME_GLOBAL,
+                mav.MAV_FRAME_GLOBAL_INT,
+            ):
+                rel = frame in (
+                    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                )
+                alt = it.z + (self.home[2] if rel else 0.0)
+                if it.x == 0 and it.y == 0:  # no position: here
+                    n, e, _ = fr.pos_paper_to_ned(*last)
+                    d = self.home[2] - alt
+                else:
+                    n, e, d = fr.global_to_ned(it.x * 1e-7, it.y * 1e-7, alt, *self.home)
+            else:
+                return MISSION_UNSUPPORTED_FRAME, mis
+            p = fr.pos_ned_to_paper(n, e, d)
+            if cmd == CMD_NAV_LAND:
+                mis.points.append((p[0], p[1], last[2]))
+                mis.land_at_end = True
+                break
+            if cmd == CMD_NAV_TAKEOFF:
+                p = (last[0], last[1], p[2])
+            if not all(math.isfinite(c) for c in p):
+                return MISSION_ERROR, mis
+            mis.points.append(p)
+            last = p
+        return MISSION_ACCEPTED, mis
+
+    # ---- offboard ----------------------------------------------------------------------------
+    def _setpoint(self, m: Any) -> None:
+        if m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+            if "frame" not in self._warned:
+                self._warned.add("frame")
+                self.veh.say(V.SEV_WARNING, f"Setpoint frame {m.coordinate_frame} unsupported")
+            return
+        tm = m.type_mask
+
+        def vec(bits: tuple[int, int, int], vals: tuple[float, float, float], conv: Any) -> Any:
+            if all(tm & b for b in bits):
+                return None
+            a, b, c = conv(
+                *[v if not tm & bit else math.nan for v, bit in zip(vals, bits, strict=True)]
+            )
+            return np.array([a, b, c], dtype=float)
+
+        pos = vec((TM_X, TM_Y, TM_Z), (m.x, m.y, m.z), fr.pos_ned_to_paper)
+        vel = vec((TM_VX, TM_VY, TM_VZ), (m.vx, m.vy, m.vz), fr.vel_ned_to_paper)
+        acc = vec((TM_AX, TM_AY, TM_AZ), (m.afx, m.afy, m.afz), fr.vel_ned_to_paper)
+        yaw = None if tm & TM_YAW else fr.att_frd_to_paper(0.0, 0.0, m.yaw)[2]
+        yaw_rate = None if tm & TM_YAW_RATE else fr.rates_frd_to_paper(0.0, 0.0, m.yaw_rate)[2]
+        if yaw is not None and not math.isfinite(yaw):
+            yaw = None
+        if yaw_rate is not None and not math.isfinite(yaw_rate):
+            yaw_rate = None
+        self.veh.offboard_setpoint(pos, vel, acc, yaw, yaw_rate)
+
+    # ---- signing -----------------------------------------------------------------------------
+    def _setup_signing(self, lk: Link, m: Any) -> None:
+        veh = self.veh
+        if veh.armed:
+            veh.say(V.SEV_WARNING, "SETUP_SIGNING refused: armed")
+            veh.event("setup_signing_refused", reason="armed")
+            return
+        key = bytes(m.secret_key)
+        if len(key) != 32:
+            return
+        if not any(key):
+            key = None  # an all-zero key disables signing, as PX4
+        for i, link in enumerate(self.links):
+            link.codec = Codec(self.sysid, COMPID, key, link_id=i)
+            link.last_signing_stats = (0, 0, 0)
+        self.key = key
+        veh.say(V.SEV_NOTICE, "Signing " + ("enabled" if key else "disabled"))
+        veh.event("setup_signing", enabled=key is not None)
+
+
+class _ItemInt:
+    """A float MISSION_ITEM viewed as a MISSION_ITEM_INT (degrees -> 1e-7 degrees)."""
+
+    def __init__(self, m: Any) -> None:
+        self.__dict__.update({k: getattr(m, k) for k in m.get_fieldnames()})
+        self.frame = {0: 5, 3: 6}.get(m.frame, m.frame)
+        self.x, self.y = round(m.x * 1e7), round(m.y * 1e7)
+        self.seq = m.seq
+
+
+__all__ = ["CAPABILITIES", "FAIL_UNIT_CHANNELS", "Link", "MavNode"]

@@ -1,0 +1,1270 @@
+"""The real-time vehicle: the batch stepper flown tick by tick at 1 kHz with PX4-like flight modes.
+
+:class:`Vehicle` owns one :class:`~firmware_sim.sim.Simulation` (one vehicle, unbounded run with a
+rolling log), the flight-mode state machine, the parameters, the loop statistics and the logs.
+The MAVLink side lives in :mod:`firmware_sim.node`; it calls the ``cmd_*`` methods here and reads
+the state to build telemetry.
+
+One tick (DESIGN.md section 3): apply the commands received since the last tick (the node polls
+its non-blocking sockets *between* ticks), compute this tick's reference row from the flight mode,
+``sim.advance(1, ref_row)``, take the logged row, run the mode logic (touchdown, end of takeoff or
+mission, failsafes), then emit the telemetry that is due. The loop is paced by absolute deadlines
+``t0 + n dt / speed``: it sleeps until :data:`SPIN_MARGIN_S` before the deadline, then spins; when
+late, it runs the next ticks back to back (catching up in simulation time) and counts an overrun
+for every tick whose work ended after the next deadline. It never drifts, because deadlines are
+never re-based.
+
+Frames: the simulation and every reference here are in the paper frame (X north, Y west, Z up);
+conversions to MAVLink's NED/FRD happen only in :mod:`link.frames`, called from the node.
+
+Times: every time inside the loop is simulation time ``t = k dt`` [s], except the link timeouts
+(COM_OF_LOSS_T, COM_DL_LOSS_T, QFTC_DLL_LAND_T), which are wall-clock seconds, because the link's
+peers live in wall time whatever the ``--speed`` factor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import json
+import math
+import queue
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware_sim import kernel as K
+from firmware_sim.errors import ConfigError
+from firmware_sim.fcs.reference import (
+    REF_SIZE,
+    ConstantYaw,
+    Line,
+    SetpointShaper,
+    Trajectory,
+    Waypoints,
+    check_limits,
+)
+from firmware_sim.model.faults import FaultSegment, check_overlaps
+from firmware_sim.scenario import Scenario, load_scenario, parse_scenario
+from firmware_sim.sim import Simulation
+
+#: the loop sleeps until this long before a deadline, then spins [s]
+SPIN_MARGIN_S = 3.0e-4
+#: rows of the rolling log between two take_log() calls (the vehicle takes it every tick)
+LOG_CAPACITY = 64
+#: the state log is written to disk at least this often [s of wall time]
+FLUSH_PERIOD_S = 0.25
+#: loop statistics window (QFTC_LOOP_STATS) [s of wall time]
+STATS_WINDOW_S = 1.0
+#: a STATUSTEXT loop summary this often [s of wall time]
+STATUS_SUMMARY_S = 5.0
+#: landed when within this height of the ground [m] and slower than LANDED_VZ [m/s]
+LANDED_DZ, LANDED_VZ = 0.03, 0.15
+#: the land trajectory aims this far below the ground so the vehicle settles firmly [m]
+LAND_UNDERSHOOT_M = 0.2
+#: default home when --home is not given: PX4 SITL's (Zurich) [deg, deg, m AMSL]
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+
+# ---- PX4 custom modes (DESIGN.md section 4): custom_mode = main << 16 | sub << 24 ---------------
+PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD = 3, 4, 6
+PX4_SUB_TAKEOFF, PX4_SUB_LOITER, PX4_SUB_MISSION, PX4_SUB_RTL, PX4_SUB_LAND = 2, 3, 4, 5, 6
+MODE_POSCTL = "POSCTL"
+MODE_OFFBOARD = "OFFBOARD"
+MODE_TAKEOFF = "AUTO.TAKEOFF"
+MODE_LOITER = "AUTO.LOITER"
+MODE_MISSION = "AUTO.MISSION"
+MODE_RTL = "AUTO.RTL"
+MODE_LAND = "AUTO.LAND"
+MODE_MAIN_SUB: dict[str, tuple[int, int]] = {
+    MODE_POSCTL: (PX4_MAIN_POSCTL, 0),
+    MODE_OFFBOARD: (PX4_MAIN_OFFBOARD, 0),
+    MODE_TAKEOFF: (PX4_MAIN_AUTO, PX4_SUB_TAKEOFF),
+    MODE_LOITER: (PX4_MAIN_AUTO, PX4_SUB_LOITER),
+    MODE_MISSION: (PX4_MAIN_AUTO, PX4_SUB_MISSION),
+    MODE_RTL: (PX4_MAIN_AUTO, PX4_SUB_RTL),
+    MODE_LAND: (PX4_MAIN_AUTO, PX4_SUB_LAND),
+}
+
+
+def custom_mode(mode: str) -> int:
+    """PX4's custom_mode value of a mode name (e.g. AUTO.LOITER -> 50593792)."""
+    main, sub = MODE_MAIN_SUB[mode]
+    return main << 16 | sub << 24
+
+
+def mode_from_px4(main: int, sub: int) -> str | None:
+    """The mode name for PX4 main/sub mode numbers, or None if this vehicle has no such mode."""
+    for name, (m, s) in MODE_MAIN_SUB.items():
+        if m == main and (s == sub or (m != PX4_MAIN_AUTO and sub == 0)):
+            return name
+    if main == PX4_MAIN_AUTO and sub in (0, 1):  # AUTO / AUTO.READY: loiter
+        return MODE_LOITER
+    return None
+
+
+# MAV_LANDED_STATE
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+# MAV_RESULT
+RESULT_ACCEPTED, RESULT_TEMP_REJECTED, RESULT_DENIED, RESULT_UNSUPPORTED, RESULT_FAILED = (
+    0,
+    1,
+    2,
+    3,
+    4,
+)
+# MAV_SEVERITY
+SEV_EMERGENCY, SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 0, 2, 4, 5, 6
+
+
+# ================================================================================================
+# Parameters
+# ================================================================================================
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: ``kind`` "int" (MAV_PARAM_TYPE_INT32) or "float" (REAL32), its default,
+    inclusive range, units and a one-line description."""
+
+    name: str
+    kind: str
+    default: float
+    min: float
+    max: float
+    units: str
+    description: str
+
+
+#: stream name -> (MAVLink message id, default rate [Hz], parameter name)
+STREAMS: dict[str, tuple[int, float, str]] = {
+    "HEARTBEAT": (0, 1.0, "QFTC_SR_HB"),
+    "SYS_STATUS": (1, 1.0, "QFTC_SR_SYS"),
+    "GPS_RAW_INT": (24, 5.0, "QFTC_SR_GPS"),
+    "ATTITUDE": (30, 50.0, "QFTC_SR_ATT"),
+    "ATTITUDE_QUATERNION": (31, 50.0, "QFTC_SR_ATTQ"),
+    "LOCAL_POSITION_NED": (32, 50.0, "QFTC_SR_LPOS"),
+    "GLOBAL_POSITION_INT": (33, 50.0, "QFTC_SR_GPOS"),
+    "SERVO_OUTPUT_RAW": (36, 10.0, "QFTC_SR_SERVO"),
+    "MISSION_CURRENT": (42, 1.0, "QFTC_SR_MISCUR"),
+    "POSITION_TARGET_LOCAL_NED": (85, 50.0, "QFTC_SR_PTGT"),
+    "HOME_POSITION": (242, 0.5, "QFTC_SR_HOME"),
+    "EXTENDED_SYS_STATE": (245, 2.0, "QFTC_SR_EXT"),
+    "QFTC_FAULT_ESTIMATE": (54000, 50.0, "QFTC_SR_FEST"),
+    "QFTC_FAULT_TRUTH": (54001, 50.0, "QFTC_SR_FTRU"),
+    "QFTC_FAULT_STATUS": (54005, 2.0, "QFTC_SR_FSTA"),
+    "QFTC_CONTROLLER_STATE": (54006, 10.0, "QFTC_SR_CTRL"),
+    "QFTC_LOOP_STATS": (54007, 1.0, "QFTC_SR_LOOP"),
+}
+
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("SYS_AUTOSTART", "int", 4001, 0, 999999, "", "airframe id (informational)"),
+    ParamSpec("SYS_FAILURE_EN", "int", 0, 0, 1, "", "1 enables MAV_CMD_INJECT_FAILURE"),
+    ParamSpec("MIS_TAKEOFF_ALT", "float", 2.5, 0.3, 8.0, "m", "takeoff altitude above ground"),
+    ParamSpec("MPC_Z_VEL_MAX_UP", "float", 1.0, 0.1, 3.0, "m/s", "takeoff climb speed (peak)"),
+    ParamSpec("MPC_LAND_SPEED", "float", 0.7, 0.1, 2.0, "m/s", "landing descent speed (peak)"),
+    ParamSpec("MPC_XY_CRUISE", "float", 1.0, 0.1, 3.0, "m/s", "mission mean speed"),
+    ParamSpec("COM_DISARM_LAND", "float", 1.0, 0.0, 20.0, "s", "auto-disarm delay on ground"),
+    ParamSpec("COM_OF_LOSS_T", "float", 1.0, 0.1, 60.0, "s", "offboard stream loss timeout"),
+    ParamSpec("COM_DL_LOSS_T", "int", 10, 1, 300, "s", "GCS heartbeat loss: hold after"),
+    ParamSpec("QFTC_DLL_LAND_T", "float", 10.0, 0.0, 300.0, "s", "then land after further"),
+    ParamSpec("QFTC_MAX_TILT", "float", 0.6, 0.1, 1.2, "rad", "mission feasibility tilt limit"),
+    *(
+        ParamSpec(p, "float", hz, 0.0, 500.0, "Hz", f"{name} stream rate (0 = off)")
+        for name, (_mid, hz, p) in STREAMS.items()
+    ),
+)
+PARAM_INDEX: dict[str, int] = {p.name: i for i, p in enumerate(PARAMS)}
+
+
+class Params:
+    """Current parameter values with range checks. ``on_change(name, value)`` is called after an
+    accepted change."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, float] = {p.name: float(p.default) for p in PARAMS}
+        self.on_change: list[Callable[[str, float], None]] = []
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def spec(self, name: str) -> ParamSpec:
+        return PARAMS[PARAM_INDEX[name]]
+
+    def set(self, name: str, value: float) -> tuple[bool, str]:
+        """Set a parameter; returns (accepted, reason). Out-of-range, non-finite or (for an int
+        parameter) non-integral values are refused and the value is unchanged."""
+        if name not in PARAM_INDEX:
+            return False, f"unknown parameter {name}"
+        s = self.spec(name)
+        if not math.isfinite(value):
+            return False, f"{name}: {value} is not finite"
+        if s.kind == "int" and value != round(value):
+            return False, f"{name}: {value} is not an integer"
+        if not s.min <= value <= s.max:
+            return False, f"{name}: {value:g} outside [{s.min:g}, {s.max:g}]"
+        self.values[name] = float(value)
+        for cb in self.on_change:
+            cb(name, float(value))
+        return True, ""
+
+
+# ================================================================================================
+# Configuration
+# ================================================================================================
+def parse_speed(s: str | float) -> float:
+    """``--speed``: "1", a factor > 0, or "max" (returned as 0.0 = as fast as possible)."""
+    if isinstance(s, str) and s.strip().lower() == "max":
+        return 0.0
+    v = float(s)
+    if not (v > 0 and math.isfinite(v)):
+        raise ValueError(f"--speed: got {s!r}; expected a factor > 0 or 'max'")
+    return v
+
+
+def parse_hostport(s: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
+    """ "HOST:PORT" or "PORT" -> (host, port)."""
+    s = str(s)
+    host, _, port = s.rpartition(":")
+    p = int(port)
+    if not 0 <= p <= 65535:
+        raise ValueError(f"port {p} out of range")
+    return (host or default_host), p
+
+
+def read_signing_key(path: str | Path) -> bytes:
+    """A 32-byte MAVLink 2 signing key from a file holding 64 hex digits or 32 raw bytes."""
+    raw = Path(path).read_bytes()
+    txt = raw.strip()
+    try:
+        if len(txt) == 64:
+            return bytes.fromhex(txt.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        pass
+    if len(raw) == 32:
+        return raw
+    raise ValueError(f"{path}: expected 64 hex digits or 32 raw bytes (got {len(raw)} bytes)")
+
+
+def default_scenario() -> Scenario:
+    """The scenario used when none is given: hover at the origin, no wind, ABSMC + NUIO."""
+    return parse_scenario(
+        {
+            "name": "vehicle-default",
+            "duration_s": 60.0,
+            "reference": {"type": "hover", "position": [0.0, 0.0, 0.0]},
+            "controller": {"type": "absmc"},
+            "observer": {"type": "nuio"},
+        },
+        "<vehicle default>",
+    )
+
+
+@dataclass
+class VehicleConfig:
+    """Everything ``quadftc vehicle`` takes. Ports: the GCS link binds ``bind_gcs`` and sends to
+    ``gcs_udp``; the API link binds ``bind_api`` and sends to ``api_udp`` (PX4 SITL's layout).
+    A port of 0 binds an ephemeral port; ``None`` disables that link."""
+
+    scenario: Scenario | None = None
+    seed: int | None = None
+    speed: float = 1.0
+    sysid: int = 1
+    gcs_udp: tuple[str, int] | None = ("127.0.0.1", 14550)
+    api_udp: tuple[str, int] | None = ("127.0.0.1", 14540)
+    bind_gcs: tuple[str, int] | None = ("127.0.0.1", 18570)
+    bind_api: tuple[str, int] | None = ("127.0.0.1", 14580)
+    log_dir: Path | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
+    home: tuple[float, float, float] = DEFAULT_HOME
+    #: fly the scenario's own reference from t = 0, armed, exactly as batch mode does (no ground)
+    scripted: bool = False
+    #: stop after this much simulation time [s] (None: run until stopped)
+    max_sim_s: float | None = None
+    #: SCHED_FIFO priority for the loop's thread (0: the normal scheduler); needs root/CAP_SYS_NICE
+    rt_priority: int = 0
+
+
+# ================================================================================================
+# Loop statistics
+# ================================================================================================
+class LoopStats:
+    """Real-time factor, tick lateness percentiles, overruns and CPU use of the loop.
+
+    Lateness is the wall time between a tick's deadline and the start of its work [s]; a 1-us
+    histogram (up to 100 ms, larger values in the last bin) keeps whole-run percentiles cheap.
+    """
+
+    HIST_US = 100_000
+
+    def __init__(self, speed: float) -> None:
+        self.speed = speed
+        self.hist = np.zeros(self.HIST_US + 1, dtype=np.int64)
+        self.max_late_s = 0.0
+        self.overruns = 0
+        self.window: list[float] = []
+        self.t_wall0 = time.perf_counter()
+        self.t_cpu0 = time.process_time()
+        self.k0 = 0
+        self.last: dict[str, float] = {
+            "rtf": 0.0,
+            "lateness_p50_us": 0.0,
+            "lateness_p99_us": 0.0,
+            "lateness_max_us": 0.0,
+            "overruns": 0,
+            "cpu_percent": 0.0,
+        }
+        self.run_wall0 = self.t_wall0
+        self.run_cpu0 = self.t_cpu0
+        self.run_k0 = 0
+
+    def add(self, late_s: float) -> None:
+        self.window.append(late_s)
+
+    def roll(self, k: int, dt: float) -> dict[str, float] | None:
+        """Close the window if it is STATS_WINDOW_S old; returns its statistics or None."""
+        now = time.perf_counter()
+        if now - self.t_wall0 < STATS_WINDOW_S:
+            return None
+        cpu = time.process_time()
+        w = np.asarray(self.window) * 1e6 if self.window else np.zeros(1)
+        self.window = []
+        np.add.at(self.hist, np.clip(w.astype(np.int64), 0, self.HIST_US), 1)
+        self.max_late_s = max(self.max_late_s, float(w.max()) * 1e-6)
+        wall = now - self.t_wall0
+        self.last = {
+            "rtf": (k - self.k0) * dt / wall,
+            "lateness_p50_us": float(np.percentile(w, 50)),
+            "lateness_p99_us": float(np.percentile(w, 99)),
+            "lateness_max_us": float(w.max()),
+            "overruns": self.overruns,
+            "cpu_percent": 100.0 * (cpu - self.t_cpu0) / wall,
+        }
+        self.t_wall0, self.t_cpu0, self.k0 = now, cpu, k
+        return self.last
+
+    def reset_run(self, k: int) -> None:
+        """Start the whole-run figures afresh (after start-up)."""
+        self.hist[:] = 0
+        self.max_late_s = 0.0
+        self.overruns = 0
+        self.window = []
+        self.run_wall0 = self.t_wall0 = time.perf_counter()
+        self.run_cpu0 = self.t_cpu0 = time.process_time()
+        self.run_k0 = self.k0 = k
+
+    def summary(self, k: int, dt: float) -> dict[str, float]:
+        """Whole-run figures: rtf, lateness p50/p99/max [us], overruns, cpu_percent."""
+        h = self.hist.copy()
+        if self.window:
+            w = np.asarray(self.window) * 1e6
+            np.add.at(h, np.clip(w.astype(np.int64), 0, self.HIST_US), 1)
+            mx = max(self.max_late_s * 1e6, float(w.max()))
+        else:
+            mx = self.max_late_s * 1e6
+        n = int(h.sum())
+        c = np.cumsum(h)
+
+        def pct(q: float) -> float:
+            return float(np.searchsorted(c, q * n)) if n else 0.0
+
+        wall = time.perf_counter() - self.run_wall0
+        return {
+            "rtf": (k - self.run_k0) * dt / wall if wall > 0 else 0.0,
+            "lateness_p50_us": pct(0.5),
+            "lateness_p99_us": pct(0.99),
+            "lateness_max_us": mx,
+            "overruns": self.overruns,
+            "cpu_percent": 100.0 * (time.process_time() - self.run_cpu0) / wall if wall else 0.0,
+            "ticks": k - self.run_k0,
+            "wall_s": wall,
+        }
+
+
+# ================================================================================================
+# State log
+# ================================================================================================
+STATE_LOG_MAGIC = b"QFTCSTATE1\n"
+#: extra columns appended to each kernel log row
+STATE_EXTRA = (("k", 1), ("wall_unix", 1), ("armed", 1), ("custom_mode", 1))
+
+
+class FileWriter:
+    """Writes byte blocks to files from a background thread, so that a slow disk never stalls
+    the 1 kHz loop (file writes release the GIL). ``put(fh, data)`` queues a write followed by
+    ``fh.flush()``; ``close()`` drains the queue and joins the thread."""
+
+    def __init__(self) -> None:
+        self._q: queue.SimpleQueue[tuple[Any, bytes] | None] = queue.SimpleQueue()
+        self._t = threading.Thread(target=self._work, name="qftc-log-writer", daemon=True)
+        self._t.start()
+
+    def _work(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            fh, data = item
+            try:
+                if data:
+                    fh.write(data)
+                fh.flush()
+            except (OSError, ValueError):
+                pass  # a closed or failing file: the loop must go on
+
+    def put(self, fh: Any, data: bytes) -> None:
+        self._q.put((fh, data))
+
+    def close(self) -> None:
+        if self._t.is_alive():
+            self._q.put(None)
+            self._t.join(5.0)
+
+
+class StateLog:
+    """The 1 kHz state, estimates and inputs: ``state.bin`` in ``DIR``.
+
+    Format: the magic line ``QFTCSTATE1\\n``, a little-endian uint32 header length, a UTF-8 JSON
+    header (``fields``: [[name, width], ...] in column order, ``width``, ``dtype`` "<f8", ``dt``,
+    ``scenario``, ``seed``), then rows of ``width`` little-endian float64 appended as the run goes.
+    Columns are the kernel's ``LOG_FIELDS`` (t, x, y, fa, fs, u_cmd, u, omega, gust, d0, est, ref,
+    ctrl, sat) followed by :data:`STATE_EXTRA` (k: the tick count after the step that produced the
+    row, so ``time_boot_ms = k`` at dt = 1 ms; wall_unix: the wall time [s since the epoch] when
+    that step ended; armed; custom_mode). Rows are written at least every :data:`FLUSH_PERIOD_S`,
+    so a killed process loses at most the last second; a torn last row is ignored by the reader.
+    """
+
+    def __init__(
+        self, path: Path, header: dict[str, Any], writer: FileWriter | None = None
+    ) -> None:
+        self.path = path
+        self.writer = writer
+        fields = [[n, w] for n, w in K.LOG_FIELDS] + [[n, w] for n, w in STATE_EXTRA]
+        self.width = sum(w for _, w in fields)
+        hdr = {**header, "fields": fields, "width": self.width, "dtype": "<f8"}
+        blob = json.dumps(hdr).encode()
+        self.fh = open(path, "wb")
+        self.fh.write(STATE_LOG_MAGIC + struct.pack("<I", len(blob)) + blob)
+        self.fh.flush()
+        self.buf = np.empty((4096, self.width))
+        self.n = 0
+
+    def append(self, row: np.ndarray) -> None:
+        if self.n == self.buf.shape[0]:
+            self.flush()
+        self.buf[self.n] = row
+        self.n += 1
+
+    def flush(self) -> None:
+        """Hand the buffered rows to the writer thread (or write them now without one)."""
+        data = self.buf[: self.n].astype("<f8").tobytes() if self.n else b""
+        self.n = 0
+        if self.writer is not None:
+            self.writer.put(self.fh, data)
+        else:
+            self.fh.write(data)
+            self.fh.flush()
+
+    def close(self) -> None:
+        """Write what is left synchronously (call after the writer thread was closed)."""
+        self.writer = None
+        self.flush()
+        self.fh.close()
+
+
+def read_state_log(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a ``state.bin`` (see :class:`StateLog`): a dict of field name -> array (rows, width),
+    width-1 fields flattened to (rows,), plus ``"header"`` (the JSON header as a 0-d object
+    array). A torn last row (a killed writer) is dropped."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "state.bin"
+    data = p.read_bytes()
+    if not data.startswith(STATE_LOG_MAGIC):
+        raise ValueError(f"{p}: not a quadftc state log (bad magic)")
+    o = len(STATE_LOG_MAGIC)
+    (n,) = struct.unpack_from("<I", data, o)
+    hdr = json.loads(data[o + 4 : o + 4 + n])
+    body = data[o + 4 + n :]
+    w = int(hdr["width"])
+    rows = len(body) // (8 * w)
+    arr = np.frombuffer(body[: rows * 8 * w], dtype="<f8").reshape(rows, w)
+    out: dict[str, Any] = {}
+    c = 0
+    for name, width in hdr["fields"]:
+        a = arr[:, c : c + width]
+        out[name] = a[:, 0].copy() if width == 1 else a.copy()
+        c += width
+    out["header"] = np.array(hdr, dtype=object)
+    return out
+
+
+# ================================================================================================
+# The vehicle
+# ================================================================================================
+@dataclass
+class Mission:
+    """Uploaded mission: items as (seq, command, frame, x, y, z [paper frame, m])."""
+
+    points: list[tuple[float, float, float]] = field(default_factory=list)
+    raw: list[Any] = field(default_factory=list)  # the MISSION_ITEM_INT messages, for download
+    land_at_end: bool = False
+
+
+class Vehicle:
+    """One emulated quadrotor: the simulation, flight modes, parameters, loop and logs.
+
+    Args:
+        cfg: the configuration (see :class:`VehicleConfig`).
+    """
+
+    def __init__(self, cfg: VehicleConfig) -> None:
+        self.t_start_wall = time.perf_counter()
+        self.cfg = cfg
+        sc = cfg.scenario or default_scenario()
+        self.scenario = sc
+        seed = sc.seed if cfg.seed is None else int(cfg.seed)
+        self.seed = seed
+        self.sim = Simulation(
+            sc, seeds=[seed], log_every=1, log_capacity=LOG_CAPACITY, unbounded=True
+        )
+        self.dt = self.sim.dt
+        self.params = Params()
+        self.stats = LoopStats(cfg.speed)
+        self.lock = threading.Lock()
+        self.events: deque[tuple[int, str]] = deque()  # STATUSTEXTs to send (severity, text)
+        self._event_fh = None
+        self.last_row = np.full(K.LOG_WIDTH, np.nan)
+        self.last_wall_unix = time.time()
+        self.scripted = cfg.scripted
+        self.mission = Mission()
+        self.mission_current = 0
+        self.failsafe: str | None = None
+        # reference generation
+        self._traj: Trajectory | None = None
+        self._traj_rows = np.zeros((0, REF_SIZE))
+        self._traj_k0 = 0
+        self._traj_end_k = 0
+        self._traj_seq_times: list[float] = []
+        self._hold_row = np.zeros(REF_SIZE)
+        self._use_shaper = False
+        self.shaper = SetpointShaper(self.dt)
+        self.last_setpoint_wall: deque[float] = deque(maxlen=4)
+        self.last_gcs_heartbeat_wall: float | None = None
+        self._dl_lost_since: float | None = None
+        self._landed_since_k: int | None = None
+        self._k_mode_start = 0
+        self.ref_row = np.zeros(REF_SIZE)
+        self.active_fault_ids: tuple[int, ...] = ()
+        self.fault_status_changed = False
+        x = self.sim.x[0]
+        self.start_xy = (float(x[6]), float(x[8]))
+        if self.scripted:
+            self.mode = MODE_MISSION
+            self.sim.armed[:] = True
+            self.ref_row = sc.reference.evaluate_packed(np.array([0.0]))[0]
+            self._traj = sc.reference  # evaluated in blocks by _next_ref, as batch mode does
+            self._traj_end_k = 2**62
+        else:
+            self.mode = MODE_LOITER
+            self.sim.armed[:] = False
+            self.sim.ground_z[:] = 0.0
+            self.sim.x[0, 10] = 0.0
+            self._hold_at(self._state_pos(), float(x[4]))
+        self.home_paper = (self.start_xy[0], self.start_xy[1], 0.0)
+        # logs
+        self.state_log: StateLog | None = None
+        self._last_flush = time.perf_counter()
+        self.writer: FileWriter | None = None
+        if cfg.log_dir is not None:
+            self.writer = FileWriter()
+            d = Path(cfg.log_dir)
+            d.mkdir(parents=True, exist_ok=True)
+            self.state_log = StateLog(
+                d / "state.bin",
+                {
+                    "dt": self.dt,
+                    "scenario": sc.name,
+                    "source": sc.source,
+                    "seed": seed,
+                    "speed": cfg.speed,
+                },
+            )
+            self._event_fh = open(d / "events.jsonl", "a", encoding="utf-8")
+        self.node: Any = None  # set by attach_node
+        self.stop_event = threading.Event()
+        self.event("start", scenario=sc.name, seed=seed, speed=cfg.speed, scripted=self.scripted)
+
+    # ---- small helpers -----------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulation time [s] (of the state after the last step)."""
+        return self.sim.k * self.dt
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.sim.armed[0])
+
+    def _state_pos(self) -> tuple[float, float, float]:
+        x = self.sim.x[0]
+        return float(x[6]), float(x[8]), float(x[10])
+
+    def event(self, name: str, /, **fields: Any) -> None:
+        """Append one record to ``events.jsonl`` (flushed at once) when logging."""
+        if self._event_fh is not None:
+            rec = {"t_sim": round(self.t, 6), "wall_unix": time.time(), "event": name, **fields}
+            self._event_fh.write(json.dumps(rec, default=str) + "\n")
+            self._event_fh.flush()
+
+    def say(self, severity: int, text: str) -> None:
+        """Queue a STATUSTEXT (and log it)."""
+        self.events.append((severity, text))
+        self.event("statustext", severity=severity, text=text)
+
+    def landed(self) -> bool:
+        gz = self.sim.ground_z[0]
+        x = self.sim.x[0]
+        if not math.isfinite(gz):
+            return False
+        return bool(x[10] - gz < LANDED_DZ and abs(x[11]) < LANDED_VZ)
+
+    def landed_state(self) -> int:
+        if self.mode == MODE_TAKEOFF and self.armed and self.sim.k < self._traj_end_k:
+            return LANDED_TAKEOFF
+        if self.mode == MODE_LAND and self.armed:
+            return LANDED_LANDING
+        if not self.armed or self.landed():
+            return LANDED_ON_GROUND
+        return LANDED_IN_AIR
+
+    # ---- references --------------------------------------------------------------------------
+    def _hold_at(self, pos: tuple[float, float, float], yaw: float) -> None:
+        r = np.zeros(REF_SIZE)
+        r[0:3] = pos
+        r[15] = yaw
+        self._hold_row = r
+        self._traj = None
+        self._use_shaper = False
+
+    def _hold_here(self) -> None:
+        """Hold at the current reference position and yaw (or the state's when disarmed)."""
+        if self.armed:
+            self._hold_at(tuple(self.ref_row[0:3]), float(self.ref_row[15]))
+        else:
+            self._hold_at(self._state_pos(), float(self.sim.x[0, 4]))
+
+    def _fly(self, traj: Trajectory, t_end: float) -> None:
+        self._traj = traj
+        self._traj_k0 = self.sim.k
+        self._traj_rows = np.zeros((0, REF_SIZE))
+        self._traj_end_k = math.ceil(t_end / self.dt - 1e-9)
+        self._use_shaper = False
+
+    def _next_ref(self) -> np.ndarray | None:
+        """This tick's reference row (in scripted mode the scenario's own trajectory)."""
+        k = self.sim.k
+        if self._traj is not None:
+            i = k - self._traj_k0
+            if not 0 <= i < self._traj_rows.shape[0]:
+                self._traj_k0 = k
+                ts = (k + np.arange(250)) * self.dt
+                self._traj_rows = self._traj.evaluate_packed(ts)
+                i = 0
+            row = self._traj_rows[i]
+        elif self._use_shaper:
+            row = self.shaper.step()
+        else:
+            row = self._hold_row
+        return row
+
+    # ---- mode changes (called with the lock held, between ticks) -----------------------------
+    def set_mode(self, mode: str, reason: str = "") -> tuple[int, str]:
+        """Switch flight mode; returns (MAV_RESULT, text)."""
+        if mode == self.mode and mode not in (MODE_TAKEOFF, MODE_LAND):
+            return RESULT_ACCEPTED, ""
+        if mode == MODE_OFFBOARD:
+            now = time.perf_counter()
+            sp = self.last_setpoint_wall
+            ok = len(sp) >= 1 and now - sp[-1] < 0.5  # the stream's latest within 0.5 s
+            if not ok:
+                return RESULT_DENIED, "Offboard denied: no setpoint stream (>= 2 Hz)"
+            p = self.ref_row[0:3] if self.armed else np.array(self._state_pos())
+            yaw = float(self.ref_row[15] if self.armed else self.sim.x[0, 4])
+            self.shaper.reset(p, yaw)
+            self._apply_setpoint()
+            self._traj = None
+            self._use_shaper = True
+        elif mode == MODE_TAKEOFF:
+            return self.takeoff(None)
+        elif mode == MODE_LAND:
+            return self.land()
+        elif mode == MODE_MISSION:
+            res, txt = self._start_mission()
+            if res != RESULT_ACCEPTED:
+                return res, txt
+        elif mode == MODE_RTL:
+            if not self.armed or self.landed():
+                return RESULT_DENIED, "RTL denied: not flying"
+            p = self.ref_row[0:3]
+            hx, hy, _ = self.home_paper
+            d = math.hypot(hx - p[0], hy - p[1])
+            if d < 0.05:
+                return self.land()
+            T = max(2.0, 2.461 * d / self.params["MPC_XY_CRUISE"])
+            t0 = self.t
+            self._fly(
+                Trajectory(
+                    Line(tuple(p), (hx, hy, float(p[2])), T, t0),
+                    ConstantYaw(float(self.ref_row[15])),
+                ),
+                t0 + T,
+            )
+        elif mode in (MODE_LOITER, MODE_POSCTL):
+            if mode != self.mode and not (self._use_shaper and self.mode == MODE_OFFBOARD):
+                self._hold_here()
+            elif self._use_shaper:
+                self.shaper.set_target()  # brake and hold where it stops
+        else:
+            return RESULT_UNSUPPORTED, f"mode {mode} not supported"
+        self._switch(mode, reason)
+        return RESULT_ACCEPTED, ""
+
+    def _switch(self, mode: str, reason: str = "") -> None:
+        if mode != self.mode:
+            self.say(SEV_INFO, f"Mode {mode}" + (f" ({reason})" if reason else ""))
+        self.event("mode", mode=mode, reason=reason)
+        self.scripted = False
+        self.mode = mode
+        self._k_mode_start = self.sim.k
+
+    def arm(self, arm: bool, force: bool = False) -> tuple[int, str]:
+        """Arm or disarm (disarming in the air needs ``force``)."""
+        if arm == self.armed:
+            return RESULT_ACCEPTED, ""
+        if arm:
+            if not np.isfinite(self.sim.x).all():
+                return RESULT_DENIED, "Arming denied: invalid state"
+            self.sim.ctrl_s[0] = 0.0
+            self.sim.u_prev[0] = 0.0
+            self.sim.u_prev[0, 0] = self.scenario.airframe.hover_thrust
+            if self.mode not in (MODE_OFFBOARD,):
+                self._hold_at(self._state_pos(), float(self.sim.x[0, 4]))
+                if self.mode not in (MODE_LOITER, MODE_POSCTL):
+                    self._switch(MODE_LOITER)
+            self.ref_row = self._hold_row.copy()
+            self.sim.armed[0] = True
+            self._landed_since_k = None
+            self.failsafe = None
+            self.say(SEV_INFO, "Armed")
+        else:
+            if not force and not self.landed():
+                return RESULT_DENIED, "Disarm denied: in air (force with 21196)"
+            self._disarm("commanded")
+        return RESULT_ACCEPTED, ""
+
+    def _disarm(self, why: str) -> None:
+        self.sim.armed[0] = False
+        if not math.isfinite(self.sim.ground_z[0]):
+            self.sim.ground_z[0] = 0.0
+        self.say(SEV_INFO, f"Disarmed ({why})")
+        if self.mode not in (MODE_LOITER, MODE_POSCTL, MODE_OFFBOARD):
+            self._switch(MODE_LOITER, why)
+        if not self._use_shaper:
+            self._hold_at(self._state_pos(), float(self.sim.x[0, 4]))
+
+    def takeoff(self, alt_m: float | None) -> tuple[int, str]:
+        """Rise to ``alt_m`` above the ground (None: MIS_TAKEOFF_ALT) along a smooth line, then
+        hold (AUTO.LOITER)."""
+        if not self.armed:
+            return RESULT_DENIED, "Takeoff denied: disarmed"
+        h = self.params["MIS_TAKEOFF_ALT"] if alt_m is None else float(alt_m)
+        if not 0.1 <= h <= 50.0:
+            return RESULT_DENIED, f"Takeoff denied: altitude {h:g} m"
+        p = tuple(self.ref_row[0:3])
+        gz = self.sim.ground_z[0]
+        target = (p[0], p[1], (0.0 if not math.isfinite(gz) else gz) + h)
+        D = abs(target[2] - p[2])
+        if D < 0.02:
+            self._switch(MODE_LOITER, "at takeoff altitude")
+            return RESULT_ACCEPTED, ""
+        T = max(1.0, 2.461 * D / self.params["MPC_Z_VEL_MAX_UP"])
+        t0 = self.t
+        self._fly(Trajectory(Line(p, target, T, t0), ConstantYaw(float(self.ref_row[15]))), t0 + T)
+        self._switch(MODE_TAKEOFF)
+        return RESULT_ACCEPTED, ""
+
+    def land(self) -> tuple[int, str]:
+        """Descend to the ground below along a smooth line; disarm COM_DISARM_LAND after
+        touchdown."""
+        if not self.armed:
+            return RESULT_DENIED, "Land denied: disarmed"
+        p = tuple(self.ref_row[0:3])
+        gz = self.sim.ground_z[0]
+        gz = 0.0 if not math.isfinite(gz) else gz
+        self.sim.ground_z[0] = gz
+        target = (p[0], p[1], gz - LAND_UNDERSHOOT_M)
+        D = max(p[2] - target[2], 0.05)
+        T = max(1.0, 2.461 * D / self.params["MPC_LAND_SPEED"])
+        t0 = self.t
+        self._fly(Trajectory(Line(p, target, T, t0), ConstantYaw(float(self.ref_row[15]))), t0 + T)
+        self._landed_since_k = None
+        self._switch(MODE_LAND)
+        return RESULT_ACCEPTED, ""
+
+    def _start_mission(self) -> tuple[int, str]:
+        if not self.armed:
+            return RESULT_DENIED, "Mission denied: disarmed"
+        pts = self.mission.points
+        if not pts:
+            return RESULT_DENIED, "Mission denied: no mission"
+        p0 = tuple(float(v) for v in self.ref_row[0:3])
+        seq = [p0]
+        for p in pts:
+            if math.dist(p, seq[-1]) > 1e-3:
+                seq.append(p)
+        if len(seq) < 2:
+            return RESULT_DENIED, "Mission denied: already at the waypoints"
+        t0 = self.t
+        try:
+            path = Waypoints.from_speed(np.array(seq), self.params["MPC_XY_CRUISE"], t0)
+            traj = Trajectory(path, ConstantYaw(float(self.ref_row[15])))
+            af = self.scenario.airframe
+            rep = check_limits(
+                traj,
+                path.t_final,
+                self.params["QFTC_MAX_TILT"],
+                0.9 * 4 * af.K_p * af.omega_max**2 / af.m,
+                dt=0.01,
+            )
+        except (ConfigError, ValueError) as e:
+            return RESULT_DENIED, f"Mission denied: {e}"[:200]
+        if not rep.ok:
+            return RESULT_DENIED, "Mission denied: infeasible (tilt/thrust)"
+        self._fly(traj, path.t_final)
+        self._traj_seq_times = list(path.times[1:])
+        self.mission_current = 0
+        return RESULT_ACCEPTED, ""
+
+    # ---- offboard ----------------------------------------------------------------------------
+    def offboard_setpoint(
+        self,
+        position: Any,
+        velocity: Any,
+        acceleration: Any,
+        yaw: float | None,
+        yaw_rate: float | None,
+    ) -> None:
+        """A setpoint (paper frame; None / NaN = not controlled) from SET_POSITION_TARGET."""
+        self.last_setpoint_wall.append(time.perf_counter())
+        self._setpoint = (position, velocity, acceleration, yaw, yaw_rate)
+        if self.mode == MODE_OFFBOARD:
+            self._apply_setpoint()
+
+    def _apply_setpoint(self) -> None:
+        sp = getattr(self, "_setpoint", None)
+        if sp is None:
+            return
+        pos, vel, acc, yaw, yaw_rate = sp
+        gz = self.sim.ground_z[0]
+        if pos is not None and math.isfinite(gz) and np.isfinite(pos[2]):
+            pos = np.array(pos, dtype=float)
+            pos[2] = max(pos[2], gz - LAND_UNDERSHOOT_M)
+        self.shaper.set_target(
+            position=pos, velocity=vel, acceleration=acc, yaw=yaw, yaw_rate=yaw_rate
+        )
+
+    # ---- faults ------------------------------------------------------------------------------
+    def inject_fault(self, seg: FaultSegment) -> int:
+        """Inject a validated segment (raises ConfigError on overlapping replacing faults)."""
+        check_overlaps([*self.sim.faults[0].segments, seg], "injection")
+        i = self.sim.inject_fault(seg)
+        self.say(SEV_WARNING, f"Fault #{i} {seg.channel} {seg.describe()} at {seg.start_s:.3f}s")
+        self.event("fault_inject", id=i, segment=dataclasses.asdict(seg))
+        self.fault_status_changed = True
+        return i
+
+    def clear_faults(self, channel: str | None) -> int:
+        n = self.sim.clear_faults(channel)
+        self.say(SEV_NOTICE, f"Faults cleared: {channel or 'all'} ({n})")
+        self.event("fault_clear", channel=channel, n=n)
+        self.fault_status_changed = True
+        return n
+
+    # ---- the tick ----------------------------------------------------------------------------
+    def tick(self) -> None:
+        """One 1 ms step: reference, advance, log, mode logic (commands were applied before)."""
+        sim = self.sim
+        row = self._next_ref()
+        if row is None:
+            sim.advance(1)
+        else:
+            self.ref_row = row
+            sim.advance(1, row[None, :])
+        lg = sim.take_log()
+        wall = time.time()
+        self.last_wall_unix = wall
+        if lg.shape[1]:
+            self.last_row = lg[0, -1]
+            if self.scripted:
+                self.ref_row = self.last_row[K.LOG_SLICES["ref"]]
+            if self.state_log is not None:
+                extra = (sim.k, wall, float(sim.armed[0]), custom_mode(self.mode))
+                self.state_log.append(np.concatenate([self.last_row, extra]))
+        self._mode_logic()
+
+    def _mode_logic(self) -> None:
+        sim, k = self.sim, self.sim.k
+        if sim.div_k[0] >= 0 or not np.isfinite(sim.x[0]).all():
+            self._diverged()
+            return
+        if self.mode == MODE_TAKEOFF and k >= self._traj_end_k:
+            self._hold_at(tuple(self.ref_row[0:3]), float(self.ref_row[15]))
+            self._switch(MODE_LOITER, "takeoff done")
+        elif self.mode == MODE_MISSION and not self.scripted:
+            times = self._traj_seq_times
+            while self.mission_current < len(times) and self.t >= times[self.mission_current]:
+                if self.node is not None:
+                    self.node.mission_item_reached(self.mission_current)
+                self.mission_current += 1
+            if k >= self._traj_end_k:
+                if self.mission.land_at_end:
+                    self.land()
+                else:
+                    self._hold_at(tuple(self.ref_row[0:3]), float(self.ref_row[15]))
+                    self._switch(MODE_LOITER, "mission done")
+        elif self.mode == MODE_RTL and k >= self._traj_end_k:
+            self.land()
+        elif self.mode == MODE_LAND and self.armed:
+            if self.landed() and k >= self._traj_end_k - 2000:
+                if self._landed_since_k is None:
+                    self._landed_since_k = k
+                    self.say(SEV_INFO, "Landing detected")
+                elif (k - self._landed_since_k) * self.dt >= self.params["COM_DISARM_LAND"]:
+                    self._disarm("landed")
+            else:
+                self._landed_since_k = None
+        # active-fault changes -> STATUSTEXT
+        if k % 10 == 0:
+            act = tuple(self.sim.faults[0].active(k))
+            if act != self.active_fault_ids:
+                segs = self.sim.faults[0].segments
+                for i in set(act) - set(self.active_fault_ids):
+                    self.say(SEV_WARNING, f"Fault #{i} active: {segs[i].channel} {segs[i].kind}")
+                for i in set(self.active_fault_ids) - set(act):
+                    self.say(SEV_NOTICE, f"Fault #{i} ended: {segs[i].channel}")
+                self.active_fault_ids = act
+                self.fault_status_changed = True
+
+    def _diverged(self) -> None:
+        sim = self.sim
+        x = sim.x[0]
+        finite = bool(np.isfinite(x).all())
+        what = "non-finite state" if not finite else "diverging state"
+        if self.armed or self.failsafe is None:
+            self.say(SEV_EMERGENCY, f"FAILSAFE: {what} at t={self.t:.3f}s, motors off")
+            self.event(
+                "failsafe",
+                kind="divergence",
+                what=what,
+                state=[float(v) for v in x],
+                ref=[float(v) for v in self.ref_row],
+            )
+        self.failsafe = what
+        if not finite:
+            xy = [v if math.isfinite(v) else 0.0 for v in (x[6], x[8])]
+            x[:] = 0.0
+            x[6], x[8] = xy
+            sim.obs_state[0] = 0.0
+            sim.est[0] = 0.0
+        sim.armed[0] = False
+        if not math.isfinite(sim.ground_z[0]):
+            sim.ground_z[0] = 0.0
+        sim.ctrl_s[0] = 0.0
+        sim.div_k[0] = -1
+        self.scripted = False
+        self._traj = None
+        self._use_shaper = False
+        self._hold_at((float(x[6]), float(x[8]), 0.0), 0.0)
+        self.mode = MODE_LOITER
+
+    # ---- link failsafes (wall time) ----------------------------------------------------------
+    def gcs_heartbeat(self) -> None:
+        now = time.perf_counter()
+        if self._dl_lost_since is not None:
+            self.say(SEV_NOTICE, "GCS link regained")
+            self._dl_lost_since = None
+        self.last_gcs_heartbeat_wall = now
+
+    def link_failsafes(self) -> None:
+        """Offboard stream loss and GCS heartbeat loss (checked a few times a second)."""
+        now = time.perf_counter()
+        if self.mode == MODE_OFFBOARD:
+            sp = self.last_setpoint_wall
+            if not sp or now - sp[-1] > self.params["COM_OF_LOSS_T"]:
+                self.shaper.set_target()
+                self.say(SEV_WARNING, "Failsafe: offboard lost, holding")
+                self.event("failsafe", kind="offboard_loss")
+                self._switch(MODE_LOITER, "offboard lost")
+        hb = self.last_gcs_heartbeat_wall
+        if hb is None or not self.armed or self.landed():
+            return
+        lost = now - hb
+        if self._dl_lost_since is None and lost > self.params["COM_DL_LOSS_T"]:
+            self._dl_lost_since = now
+            self.say(SEV_WARNING, "Failsafe: GCS link lost, holding")
+            self.event("failsafe", kind="gcs_link_loss")
+            self.set_mode(MODE_LOITER, "link lost")
+        elif (
+            self._dl_lost_since is not None
+            and self.mode != MODE_LAND
+            and now - self._dl_lost_since > self.params["QFTC_DLL_LAND_T"]
+        ):
+            self.say(SEV_WARNING, "Failsafe: GCS link still lost, landing")
+            self.event("failsafe", kind="gcs_link_loss_land")
+            self.land()
+
+    # ---- the loop ----------------------------------------------------------------------------
+    def attach_node(self, node: Any) -> None:
+        self.node = node
+
+    def run(self) -> None:
+        """Run until :attr:`stop_event` is set (or ``max_sim_s``). Paced by absolute deadlines."""
+        speed = self.cfg.speed
+        period = self.dt / speed if speed > 0 else 0.0
+        node = self.node
+        stats = self.stats
+        k_end = (
+            None if self.cfg.max_sim_s is None else round(self.cfg.max_sim_s / self.dt) + self.sim.k
+        )
+        if self.cfg.rt_priority > 0:
+            self._set_rt_priority(self.cfg.rt_priority)
+        gc.collect()
+        gc.freeze()  # start-up objects leave the collector's generations: shorter GC pauses
+        # the first tick outside the pacing: it may compile the kernels (seconds), which must
+        # not count as lateness nor be caught up afterwards
+        with self.lock:
+            if node is not None:
+                node.poll()
+            self.tick()
+            if node is not None:
+                node.emit()
+        stats.reset_run(self.sim.k)
+        t0 = time.perf_counter()
+        n = 0
+        next_summary = t0 + STATUS_SUMMARY_S
+        perf = time.perf_counter
+        sleep = time.sleep
+        margin = SPIN_MARGIN_S
+        while not self.stop_event.is_set():
+            if period:
+                deadline = t0 + n * period
+                now = perf()
+                if deadline - now > margin:
+                    sleep(deadline - now - margin)
+                while perf() < deadline:
+                    pass
+                stats.add(perf() - deadline)
+            with self.lock:
+                if node is not None:
+                    node.poll()
+                self.tick()
+                if node is not None:
+                    node.emit()
+            n += 1
+            if period and perf() > t0 + n * period:
+                stats.overruns += 1
+            if self.sim.k % 100 == 0:
+                self._periodic(next_summary)
+                if perf() >= next_summary:
+                    next_summary += STATUS_SUMMARY_S
+            if k_end is not None and self.sim.k >= k_end:
+                break
+
+    def _set_rt_priority(self, prio: int) -> None:
+        """Switch the calling thread to SCHED_FIFO (Linux); warn and go on if not allowed."""
+        import os
+
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            self.event("rt_priority", priority=prio)
+        except (OSError, AttributeError, ValueError) as e:
+            self.say(SEV_WARNING, f"SCHED_FIFO {prio} not allowed: {e}"[:50])
+
+    def _periodic(self, next_summary: float) -> None:
+        self.link_failsafes()
+        st = self.stats.roll(self.sim.k, self.dt)
+        if st is not None:
+            self.event("loop_stats", **st)
+        now = time.perf_counter()
+        if now >= next_summary:
+            s = self.stats.last
+            self.say(
+                SEV_INFO,
+                f"loop rtf {s['rtf']:.3f} p99 {s['lateness_p99_us']:.0f}us "
+                f"ovr {s['overruns']} cpu {s['cpu_percent']:.0f}%",
+            )
+        if self.state_log is not None and now - self._last_flush >= FLUSH_PERIOD_S:
+            self.flush()
+
+    def flush(self) -> None:
+        self._last_flush = time.perf_counter()
+        if self.state_log is not None:
+            self.state_log.flush()
+        if self.node is not None:
+            self.node.flush()
+
+    def close(self) -> None:
+        """Flush and close logs and sockets (idempotent)."""
+        summary = self.stats.summary(self.sim.k, self.dt)
+        self.event("stop", t_sim=self.t, **summary)
+        if self.writer is not None:
+            self.writer.close()  # drains queued blocks
+            self.writer = None
+        if self.node is not None:
+            self.node.close()
+            self.node = None
+        if self.state_log is not None:
+            self.state_log.close()
+            self.state_log = None
+        if self._event_fh is not None:
+            self._event_fh.close()
+            self._event_fh = None
+
+
+# ================================================================================================
+# Command line
+# ================================================================================================
+def configure_parser(p: Any) -> None:
+    """Add the ``quadftc vehicle`` options to an argparse parser."""
+    p.add_argument("--scenario", help="scenario TOML (default: hover at the origin, no wind)")
+    p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
+    p.add_argument("--speed", default="1", help="1 (real time), a factor, or max")
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
+    p.add_argument("--gcs-udp", default="127.0.0.1:14550", help="GCS link sends to HOST:PORT")
+    p.add_argument("--api-udp", default="127.0.0.1:14540", help="API link sends to HOST:PORT")
+    p.add_argument("--bind-gcs", default="18570", help="GCS link binds [HOST:]PORT")
+    p.add_argument("--bind-api", default="14580", help="API link binds [HOST:]PORT")
+    p.add_argument("--bind-host", default="127.0.0.1", help="host to bind (default 127.0.0.1)")
+    p.add_argument("--no-api", action="store_true", help="no API link")
+    p.add_argument("--log", metavar="DIR", help="write vehicle.tlog, state.bin, events.jsonl")
+    p.add_argument("--signing-key", metavar="FILE", help="require MAVLink 2 signing (32-byte key)")
+    p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (deg, deg, m)")
+    p.add_argument(
+        "--scripted",
+        action="store_true",
+        help="fly the scenario's own reference from t = 0, armed (as batch mode)",
+    )
+    p.add_argument("--duration", type=float, default=None, help="stop after this sim time [s]")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the loop with SCHED_FIFO priority N (1..99; needs root)",
+    )
+
+
+def config_from_args(args: Any) -> VehicleConfig:
+    """A :class:`VehicleConfig` from parsed arguments (raises ValueError / ConfigError)."""
+    home = DEFAULT_HOME
+    if args.home:
+        parts = [float(v) for v in str(args.home).split(",")]
+        if len(parts) != 3:
+            raise ValueError("--home: expected LAT,LON,ALT")
+        home = (parts[0], parts[1], parts[2])
+    return VehicleConfig(
+        scenario=load_scenario(args.scenario) if args.scenario else None,
+        seed=args.seed,
+        speed=parse_speed(args.speed),
+        sysid=args.sysid,
+        gcs_udp=parse_hostport(args.gcs_udp),
+        api_udp=None if args.no_api else parse_hostport(args.api_udp),
+        bind_gcs=parse_hostport(args.bind_gcs, args.bind_host),
+        bind_api=None if args.no_api else parse_hostport(args.bind_api, args.bind_host),
+        log_dir=Path(args.log) if args.log else None,
+        signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
+        home=home,
+        scripted=args.scripted,
+        max_sim_s=args.duration,
+        rt_priority=args.rt_priority,
+    )
+
+
+def run(args: Any) -> int:
+    """Run ``quadftc vehicle`` until SIGINT/SIGTERM. Returns the exit code (0, or 2 for bad
+    input)."""
+    import signal
+    import sys
+
+    from firmware_sim.node import MavNode
+
+    try:
+        cfg = config_from_args(args)
+    except (ValueError, OSError, ConfigError) as e:
+        print(f"quadftc vehicle: {e}", file=sys.stderr)
+        return 2
+    veh = Vehicle(cfg)
+    try:
+        node = MavNode(veh)
+    except OSError as e:
+        print(f"quadftc vehicle: cannot bind: {e}", file=sys.stderr)
+        veh.close()
+        return 2
+    veh.attach_node(node)
+    print(node.describe_ports(), flush=True)
+
+    def stop(_sig: int, _frm: Any) -> None:
+        veh.stop_event.set()
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        veh.run()
+    finally:
+        s = veh.stats.summary(veh.sim.k, veh.dt)
+        veh.close()
+        print(
+            f"stopped at t = {veh.t:.3f} s: rtf {s['rtf']:.4f}, lateness p50 "
+            f"{s['lateness_p50_us']:.0f} us p99 {s['lateness_p99_us']:.0f} us max "
+            f"{s['lateness_max_us']:.0f} us, overruns {s['overruns']}, cpu "
+            f"{s['cpu_percent']:.1f} %",
+            flush=True,
+        )
+    return 0
+
+
+def add_vehicle_parser(subparsers: Any) -> Any:
+    """Register ``quadftc vehicle`` on an argparse subparsers object; the handler is ``run``
+    (set as ``func``)."""
+    p = subparsers.add_parser("vehicle", help="run the real-time MAVLink vehicle")
+    configure_parser(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m firmware_sim", description=__doc__.split("\n")[0])
+    configure_parser(p)
+    return run(p.parse_args(argv))
+
+
+__all__ = [
+    "PARAMS",
+    "STREAMS",
+    "Params",
+    "StateLog",
+    "Vehicle",
+    "VehicleConfig",
+    "add_vehicle_parser",
+    "configure_parser",
+    "custom_mode",
+    "main",
+    "read_state_log",
+    "run",
+]
