@@ -6,7 +6,9 @@ Subcommands:
   observer design         solve, verify and report the NUIO's LMI design
   router                  a Zenoh router for vehicles and ground stations on several machines
   reproduce               the paper's three scenarios with every controller: report + figures
-  demo                    the main demo (currently: the paper's scenario 3 in batch mode)
+  vehicle                 the real-time vehicle process, speaking MAVLink 2 (like PX4 SITL)
+  gcs ACTION              the ground station: status, watch, arm, takeoff, fly, inject, ...
+  demo                    the main demo: vehicle + ground station fly scenario 3 over MAVLink
 
 Exit codes: 0 success, 1 a run that diverged, 2 bad input (the message names file, key and what
 was expected).
@@ -178,16 +180,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return EXIT_OK  # a baseline that diverges is a result, not a failure
 
 
-def cmd_demo(args: argparse.Namespace) -> int:
-    from firmware_sim.scenario import paper_scenario_path
-
-    ns = argparse.Namespace(
-        scenario=str(paper_scenario_path(3)), controller=None, seed=None, out=None, json=False
-    )
-    print("quadftc demo: the paper's scenario 3 (wind, uncertainty, actuator and sensor faults)\n")
-    return cmd_run(ns)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadftc", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
@@ -243,8 +235,20 @@ def build_parser() -> argparse.ArgumentParser:
     configure_router_parser(rt)
     rt.set_defaults(func=run_router_command)
 
-    dp = sub.add_parser("demo", help="the main demo")
-    dp.set_defaults(func=cmd_demo)
+    from firmware_sim.vehicle import add_vehicle_parser
+    from ground_station.demo import configure_demo_parser, run_demo
+
+    add_vehicle_parser(sub)
+    from ground_station.gcs import configure_gcs_parser
+
+    configure_gcs_parser(sub)
+    dp = sub.add_parser(
+        "demo",
+        help="the main demo: a vehicle process and a ground station over UDP loopback fly the "
+        "paper's scenario 3, with its faults injected over the link; report and figures",
+    )
+    configure_demo_parser(dp)
+    dp.set_defaults(func=run_demo)
     return p
 
 

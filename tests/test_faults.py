@@ -182,6 +182,6 @@ def test_overlapping_replacing_segments_are_refused():
     )
     b = parse_segment({"channel": "fa1", "type": "loe", "fraction": 0.2, "start_s": 5}, "f", "b")
     c = parse_segment({"channel": "fa1", "type": "bias", "value": 1, "start_s": 5}, "f", "c")
-    with pytest.raises(ConfigError, match=r"faults\[1\]: loe on fa1 .* overlaps faults\[0\]"):
+    with pytest.raises(ConfigError, match=r"faults\[1\]: overlaps faults\[0\] \(stuck on fa1"):
         check_overlaps([a, b], "f.toml")
     check_overlaps([a, c], "f.toml")  # additive ones compose

@@ -247,8 +247,8 @@ def check_overlaps(segments: list[FaultSegment], source: str) -> None:
                     raise ConfigError(
                         source,
                         f"faults[{j}]",
-                        f"{b.kind} on {b.channel} over [{b.start_s}, {b.end_s}) overlaps "
-                        f"faults[{i}] ({a.kind} over [{a.start_s}, {a.end_s}))",
+                        f"overlaps faults[{i}] ({a.kind} on {a.channel} over [{a.start_s:g}, "
+                        f"{a.end_s:g}) s) with {b.kind} over [{b.start_s:g}, {b.end_s:g}) s",
                         "at most one of loe/stuck/stuck_hold active per channel at a time",
                     )
     for i, a in enumerate(segments):

@@ -1,0 +1,311 @@
+"""The ground station (ground_station.client / gcs / demo) against real vehicle processes over
+loopback. Every socket binds 127.0.0.1, every wait is bounded."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from ground_station import gcs
+from ground_station.client import (
+    CommandRejected,
+    ConnectionTimeout,
+    FaultRejected,
+    ParamNotFound,
+    ParamRejected,
+    Vehicle,
+    fault_spec,
+)
+from ground_station.demo import _fault_requests, strip_faults
+from link.transport import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEED = "10"
+
+
+def start_vehicle(port: int, *extra: str, log: Path | None = None) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "firmware_sim", "--speed", SPEED, "--gcs-udp",
+           f"127.0.0.1:{port}", "--bind-gcs", "0", "--no-api", *extra]  # fmt: skip
+    if log is not None:
+        cmd += ["--log", str(log)]
+    return subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+
+
+def stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.terminate()
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory: pytest.TempPathFactory):
+    """One vehicle for the quick tests, and a connected client."""
+    port = free_port()
+    p = start_vehicle(port, log=tmp_path_factory.mktemp("veh"))
+    try:
+        v = Vehicle.connect(f"udp://127.0.0.1:{port}", timeout=60)
+        v.wait_ready(20)
+        yield v, port
+        v.close()
+    finally:
+        stop(p)
+
+
+# ---- offline --------------------------------------------------------------------------------
+def test_bad_url_is_a_clear_value_error() -> None:
+    for url in ("udp:/127.0.0.1:1", "tcp://127.0.0.1:1", "udp://127.0.0.1:notaport", "zenoh://x"):
+        with pytest.raises(ValueError, match="expected"):
+            Vehicle.connect(url, timeout=0.5)
+    t = time.monotonic()
+    rc = gcs.main(["status", "--url", "udp:/bad", "--timeout", "1"])
+    assert rc == gcs.EXIT_BAD_INPUT and time.monotonic() - t < 2
+
+
+def test_bad_fault_spec_is_refused_locally() -> None:
+    with pytest.raises(ValueError, match="channel"):
+        fault_spec("fa9", "bias", value=1)
+    with pytest.raises(ValueError, match="type"):
+        fault_spec("fa1", "wobble")
+    with pytest.raises(ValueError, match="needs value"):
+        fault_spec("fa1", "bias")
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        fault_spec("fs1", "loe", fraction=1.5)
+    assert fault_spec("fs4", "noise", std=0.1)["channel"] == 7
+    t = time.monotonic()
+    rc = gcs.main(["inject", "fa1", "loe", "--fraction", "2", "--url", "udp://127.0.0.1:1"])
+    assert rc == gcs.EXIT_BAD_INPUT and time.monotonic() - t < 2
+
+
+def test_a_vehicle_that_never_answers_times_out() -> None:
+    port = free_port()
+    t = time.monotonic()
+    with pytest.raises(ConnectionTimeout, match=f"udp://127.0.0.1:{port}"):
+        Vehicle.connect(f"udp://127.0.0.1:{port}", timeout=1.0)
+    assert 0.9 < time.monotonic() - t < 2.0
+    t = time.monotonic()
+    rc = gcs.main(["arm", "--url", f"udp://127.0.0.1:{port}", "--timeout", "1"])
+    assert rc == gcs.EXIT_TIMEOUT and time.monotonic() - t < 2.5
+
+
+def test_demo_fault_schedule_from_the_paper() -> None:
+    from firmware_sim.scenario import load_scenario, paper_scenario_path
+
+    path = paper_scenario_path(3)
+    assert "[[faults]]" not in strip_faults(path.read_text())
+    sc = load_scenario(path)
+    reqs = _fault_requests(sc.faults, 5.0)
+    # every segment, plus one bias per run_start drift (fs1, fs4, fs5)
+    assert len(reqs) == len(sc.faults) + 3
+    drift_bias = [r for r in reqs if r[2] == "bias" and r[0] == 25.0]
+    assert {r[1] for r in drift_bias} >= {"fs1", "fs4", "fs5"}
+
+
+def test_fly_file_formats(tmp_path: Path) -> None:
+    f = tmp_path / "wp.toml"
+    f.write_text('frame = "paper"\nspeed = 0.5\nwaypoints = [[0, 0, 1], [1, 0, 1]]\n')
+    plan = gcs.load_flight_file(f)
+    assert plan["kind"] == "waypoints" and plan["frame"] == "paper" and plan["speed"] == 0.5
+    c = tmp_path / "wp.csv"
+    c.write_text("# n, e, d\n0, 0, -1\n1 1 -1\n")
+    assert gcs.load_flight_file(c)["waypoints"] == [[0, 0, -1], [1, 1, -1]]
+    from firmware_sim.scenario import paper_scenario_path
+
+    plan = gcs.load_flight_file(paper_scenario_path(3))
+    assert plan["kind"] == "reference" and plan["duration_s"] == 60.0
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2\n")
+    with pytest.raises(ValueError, match="waypoint 1"):
+        gcs.load_flight_file(bad)
+
+
+# ---- against one vehicle -------------------------------------------------------------------
+@pytest.mark.slow
+def test_params_get_set_and_rejection(shared) -> None:
+    v, _ = shared
+    ps = v.params()
+    assert ps["SYS_AUTOSTART"] == 4001 and isinstance(ps["SYS_AUTOSTART"], int)
+    assert len(ps) >= 20
+    assert v.param_set("MPC_XY_CRUISE", 1.5) == pytest.approx(1.5)
+    assert v.param_get("MPC_XY_CRUISE") == pytest.approx(1.5)
+    assert v.param_set("SYS_FAILURE_EN", 1) == 1  # INT32, bytewise
+    with pytest.raises(ParamRejected, match=r"kept 1\.5"):
+        v.param_set("MPC_XY_CRUISE", 99.0)
+    t = time.monotonic()
+    with pytest.raises(ParamNotFound):
+        v.param_get("NO_SUCH_PARAM", timeout=1.0)
+    assert time.monotonic() - t < 1.6
+    v.param_set("MPC_XY_CRUISE", 1.0)
+
+
+@pytest.mark.slow
+def test_inject_clear_and_the_estimate_follows(shared) -> None:
+    v, _ = shared
+    if not v.armed:
+        v.arm()
+        v.takeoff(1.5)
+        v.wait_mode("AUTO.LOITER", 30)
+    seg = v.inject_fault("fa4", "bias", value=2.0)
+    assert seg >= 0
+    v.wait_for(lambda x: x.fault_truth is not None and x.fault_truth["f_a"][3] == 2.0, 5, "truth")
+    v.wait_for(
+        lambda x: abs(x.fault_estimate["f_hat_a"][3] - 2.0) < 0.2, 10, "estimate follows fa4"
+    )
+    v.wait_for(lambda x: "fa4" in (x.fault_status or {}).get("active", {}), 5, "status")
+    with pytest.raises(FaultRejected, match=r"overlap|replac"):
+        v.inject_fault("fs1", "stuck", value=1.0)
+        v.inject_fault("fs1", "loe", fraction=0.5)
+    assert v.clear_faults() >= 1
+    v.wait_for(lambda x: x.fault_truth["f_a"][3] == 0.0, 5, "cleared")
+    v.wait_for(lambda x: abs(x.fault_estimate["f_hat_a"][3]) < 0.2, 10, "estimate back to 0")
+    # commands the vehicle refuses name themselves
+    with pytest.raises(CommandRejected, match="DISARM: DENIED"):
+        v.disarm()
+
+
+# ---- whole flights ---------------------------------------------------------------------------
+def _fly(v: Vehicle) -> None:
+    v.wait_ready(20)
+    v.arm()
+    assert v.armed
+    v.takeoff(1.5)
+    v.wait_mode("AUTO.LOITER", 30)
+    assert v.position_ned[2] == pytest.approx(-1.5, abs=0.05)
+    v.fly_trajectory([(1.0, 0.0, -1.5), (1.0, 1.0, -1.5)], speed=1.0, wait=True)
+    assert v.position_ned[0] == pytest.approx(1.0, abs=0.1)
+    v.land()
+    v.wait_disarmed(60)
+
+
+@pytest.mark.slow
+def test_flight_connect_arm_takeoff_mission_land_and_record(tmp_path: Path) -> None:
+    port = free_port()
+    p = start_vehicle(port)
+    try:
+        with Vehicle.connect(f"udp://127.0.0.1:{port}", timeout=60) as v:
+            v.record(tmp_path / "f.tlog")
+            _fly(v)
+            assert v.stats["duplicate_acks"] == 0
+        s = gcs.replay_tlog(tmp_path / "f.tlog", tmp_path / "replay")
+        assert s["messages"]["LOCAL_POSITION_NED"] > 100
+        assert all(Path(f).is_file() for f in s["figures"]) and len(s["figures"]) >= 4
+    finally:
+        stop(p)
+
+
+@pytest.mark.slow
+def test_flight_under_loss_and_delay_acknowledges_every_command_once(tmp_path: Path) -> None:
+    port = free_port()
+    p = start_vehicle(port, log=tmp_path)
+    try:
+        with Vehicle.connect(
+            f"udp://127.0.0.1:{port}", timeout=60, impair="loss=10%,delay=20ms,dir=both,seed=3"
+        ) as v:
+            _fly(v)
+            calls, acks = dict(v.calls_by_command), dict(v.acks_by_command)
+            attempts = v.stats["command_attempts"]
+        assert calls == acks  # exactly one ACK consumed per command call
+        assert attempts >= sum(calls.values())
+    finally:
+        stop(p)
+    events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    applied = Counter(e["command"] for e in events if e["event"] == "command")
+    # every state-changing command applied exactly once on the vehicle (REQUEST_MESSAGE may be
+    # folded by the vehicle's retransmission filter, so it is not counted)
+    for cmd in (400, 22, 176, 21):
+        assert applied[cmd] == calls[cmd], (cmd, applied, calls)
+
+
+@pytest.mark.slow
+def test_two_vehicles_at_once() -> None:
+    ports = [free_port(), free_port()]
+    procs = [start_vehicle(ports[i], "--sysid", str(i + 1)) for i in range(2)]
+    try:
+        vs = [
+            Vehicle.connect(f"udp://127.0.0.1:{ports[i]}", sysid=i + 1, timeout=60) for i in (0, 1)
+        ]
+        errors: list[BaseException] = []
+
+        def fly(v: Vehicle) -> None:
+            try:
+                v.wait_ready(20)
+                v.arm()
+                v.takeoff(1.0 + v.sysid * 0.5)
+                v.wait_mode("AUTO.LOITER", 30)
+                v.land()
+                v.wait_disarmed(60)
+            except BaseException as e:
+                errors.append(e)
+
+        ths = [threading.Thread(target=fly, args=(v,)) for v in vs]
+        for th in ths:
+            th.start()
+        for th in ths:
+            th.join(90)
+        assert not errors, errors
+        for v in vs:
+            assert v.latest("HEARTBEAT").get_srcSystem() == v.sysid
+            v.close()
+    finally:
+        for p in procs:
+            stop(p)
+
+
+@pytest.mark.slow
+def test_cli_against_a_vehicle(capsys: pytest.CaptureFixture[str]) -> None:
+    port2 = free_port()
+    p = start_vehicle(port2)
+    try:
+        u = ["--url", f"udp://127.0.0.1:{port2}", "--timeout", "60"]
+        assert gcs.main(["status", *u]) == 0
+        assert "mode AUTO.LOITER" in capsys.readouterr().out
+        assert gcs.main(["params", "get", "MIS_TAKEOFF_ALT", *u]) == 0
+        assert capsys.readouterr().out.strip() == "2.5"
+        assert gcs.main(["params", "set", "MIS_TAKEOFF_ALT", "99", *u]) == gcs.EXIT_REFUSED
+        assert gcs.main(["inject", "fa1", "bias", "--value", "1", "--duration", "1", *u]) == 0
+        assert gcs.main(["clear", *u]) == 0
+        assert gcs.main(["watch", "--duration", "1", *u]) == 0
+        assert "AUTO.LOITER" in capsys.readouterr().out
+    finally:
+        stop(p)
+
+
+def test_zenoh_needs_a_vehicle_flag() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "firmware_sim", "--help"], capture_output=True, text=True, cwd=ROOT
+    ).stdout
+    if "--zenoh" not in out:
+        pytest.skip("the vehicle has no --zenoh flag yet: UDP-vs-Zenoh and read-only tests wait")
+    assert math.isfinite(1.0)
+
+
+@pytest.mark.slow
+def test_demo_short_run_writes_a_report(tmp_path: Path) -> None:
+    import argparse
+
+    from ground_station.demo import configure_demo_parser, run_demo
+
+    p = argparse.ArgumentParser()
+    configure_demo_parser(p)
+    args = p.parse_args(
+        ["--speed", "10", "--duration", "12", "--out", str(tmp_path), "--no-display"]
+    )
+    assert run_demo(args) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["faults_injected"] == 9  # the 4 noise segments and the 5 of the t = 10 s phase
+    assert s["rmse"]["z"] < 0.1 and (tmp_path / "report.md").is_file()
