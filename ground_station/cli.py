@@ -4,6 +4,8 @@ Subcommands:
   scenario check FILE     validate a scenario; print its fault timeline and wind settings
   run SCENARIO            fly a scenario in batch mode; print a Table 3-style row
   observer design         solve, verify and report the NUIO's LMI design
+  campaign FILE           Monte Carlo fault-injection campaigns, local pool or Dask
+  report DIR              the HTML report of a campaign
   router                  a Zenoh router for vehicles and ground stations on several machines
   reproduce               the paper's three scenarios with every controller: report + figures
   vehicle                 the real-time vehicle process, speaking MAVLink 2 (like PX4 SITL)
@@ -223,6 +225,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     lmi.configure_parser(odp)
     odp.set_defaults(func=lmi.run_design_command)
+
+    from ground_station import campaign as campaign_mod
+
+    cp = sub.add_parser(
+        "campaign",
+        help="fault-injection campaigns: scenarios x controllers x seeds x sweeps "
+        "(docs/campaigns.md)",
+    )
+    campaign_mod.configure_campaign_parser(cp)
+    cp.set_defaults(func=campaign_mod.run_campaign_command)
+    rpt = sub.add_parser("report", help="HTML report of a campaign output folder")
+    campaign_mod.configure_report_parser(rpt)
+    rpt.set_defaults(func=campaign_mod.run_report_command)
 
     rt = sub.add_parser(
         "router",

@@ -1,0 +1,1661 @@
+"""Fault-injection campaigns: Monte Carlo over scenarios, controllers, seeds and sweeps.
+
+A campaign is a TOML file (docs/campaigns.md). :func:`load_campaign` parses and validates it
+(executing nothing), :func:`expand_variants` turns its scenarios and sweeps into *scenario
+variants* (one validated scenario document each), and :func:`run_campaign` flies every
+(variant, controller, seed) in *run units*: one unit is one vectorised
+:class:`~firmware_sim.sim.Simulation` call over a batch of seeds of one variant and one
+controller. Units run in this process (``workers=1``), on a local process pool
+(``workers >= 2``) or on a Dask distributed cluster (``scheduler="tcp://HOST:8786"``).
+
+Every finished run is appended at once (flush + fsync) to ``results.jsonl`` in the output
+folder; ``results.csv`` is written when the campaign completes; ``campaign.json`` holds the plan
+(every variant's scenario document), which the report uses to re-fly runs. ``resume=True`` skips
+the runs already recorded (key: variant id, controller, seed, with the variant's content hash),
+so an interrupted campaign loses only its runs in flight.
+
+Determinism: a run's numbers depend only on its scenario document, controller and seed, never
+on the batch it was flown in, the worker or the executor (the stepper flies N vehicles of a
+batch bit-identically to N single runs). Only the timing fields (``wall_s``, ``batch``) differ
+between executions.
+
+Units: times s, angles rad, positions m, RMSE in the unit of its quantity (rad or m; fault
+channels in their channel units, see ``ground_station.report.FE_CHANNEL_INFO``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import dataclasses
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+import tomllib
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath, PureWindowsPath
+from typing import Any, TextIO
+
+import numpy as np
+
+from firmware_sim.errors import ConfigError
+
+# ---- vocabulary ---------------------------------------------------------------------------------
+TOP_KEYS = {
+    "name",
+    "description",
+    "scenarios",
+    "scenario_overrides",
+    "controllers",
+    "seeds",
+    "sweeps",
+    "metrics",
+    "output",
+    "run",
+}
+SCENARIO_ENTRY_KEYS = {"path", "id", "set", "faults"}
+SWEEP_KEYS = {"name", "mode", "samples", "seed", "scenarios", "params"}
+PARAM_KEYS = {
+    "name",
+    "kind",
+    "fault",
+    "channel",
+    "type",
+    "field",
+    "values",
+    "range",
+    "steps",
+    "log",
+    "keep_length",
+}
+SWEEP_KINDS = (
+    "fault_scale",
+    "fault_field",
+    "fault_onset",
+    "wind_speed",
+    "uncertainty",
+    "observer_preset",
+)
+#: sweep kinds that act on fault segments (and so take a selector)
+FAULT_KINDS = ("fault_scale", "fault_field", "fault_onset")
+#: the fields scaled by ``fault_scale`` for each fault type (its "magnitude")
+MAGNITUDE_FIELDS: dict[str, tuple[str, ...]] = {
+    "bias": ("value",),
+    "stuck": ("value",),
+    "loe": ("fraction",),
+    "drift": ("rate",),
+    "weierstrass": ("amplitude",),
+    "noise": ("mean", "std"),
+}
+METRICS = ("rmse", "fe_rmse", "fe_rmse_lumped", "diverged")
+RMSE_NAMES = ("phi", "theta", "psi", "x", "y", "z", "pos")
+FE_NAMES = ("fa1", "fa2", "fa3", "fa4", "fs1", "fs2", "fs3", "fs4", "fs5", "fs6")
+OUTCOMES = ("ok", "over", "diverged", "error")
+DEFAULT_BATCH = 50
+MAX_BATCH = 1000
+#: where output folders go when ``--out`` is not given (relative to the working directory)
+DEFAULT_OUTPUT_ROOT = "campaign-results"
+RESULTS_FILE, CSV_FILE, PLAN_FILE = "results.jsonl", "results.csv", "campaign.json"
+#: fields of a record that depend on the execution, not on the run (excluded from comparisons)
+TIMING_FIELDS = ("wall_s", "batch")
+EXIT_OK, EXIT_RUN_ERRORS, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+LIVE_UNAVAILABLE = (
+    "live mode needs the ground station (issue 6), not available in this version; "
+    "run the campaign in batch mode (without --live)"
+)
+
+
+# ---- the parsed campaign ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScenarioEntry:
+    """One ``[[scenarios]]`` entry: its id, where it came from and its merged document."""
+
+    id: str
+    path: str
+    source: str
+    doc: dict[str, Any]
+    paper_n: int | None
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class SweepParam:
+    """One swept parameter: ``values`` are the grid points or the random choices; ``range``
+    (lo, hi) a uniform (``log``: log-uniform) random interval."""
+
+    name: str
+    kind: str
+    key: str
+    fault: tuple[int, ...] | None = None
+    channel: str | None = None
+    ftype: str | None = None
+    fieldname: str | None = None
+    values: tuple[Any, ...] | None = None
+    range: tuple[float, float] | None = None
+    log: bool = False
+    keep_length: bool = True
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A ``[[sweeps]]`` entry: a grid (product of the params' values) or ``samples`` random
+    points drawn with ``seed``, applied to the scenarios ``scenarios`` (None: all)."""
+
+    name: str
+    mode: str
+    params: tuple[SweepParam, ...]
+    samples: int
+    seed: int
+    scenarios: tuple[str, ...] | None
+
+
+@dataclass
+class Campaign:
+    """A validated campaign file."""
+
+    name: str
+    description: str
+    source: str
+    scenarios: list[ScenarioEntry]
+    controllers: list[str]
+    seeds: list[int]
+    sweeps: list[Sweep]
+    metrics: list[str]
+    fail_above: dict[str, dict[str, float]]
+    output_dir: str
+    report_dir: str
+    batch_size: int
+    doc: dict[str, Any] = field(default_factory=dict, repr=False)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A scenario variant: a scenario with one sweep point applied."""
+
+    id: str
+    scenario_id: str
+    params: dict[str, Any]
+    kinds: dict[str, str]
+    doc: dict[str, Any]
+    source: str
+    hash: str
+    paper_n: int | None
+    duration_s: float
+    faulted: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# ---- helpers ------------------------------------------------------------------------------------
+def _isnum(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _only(d: dict, allowed: set[str], source: str, prefix: str) -> None:
+    for k in d:
+        if k not in allowed:
+            raise ConfigError(
+                source, f"{prefix}{k}", "unknown key", "one of " + ", ".join(sorted(allowed))
+            )
+
+
+def safe_relative(value: Any, source: str, key: str) -> PurePosixPath:
+    """Check an output path from a campaign file: relative, no ``..``, not empty.
+
+    Raises :class:`ConfigError` naming ``key`` otherwise (output paths cannot escape the output
+    folder)."""
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigError(source, key, f"got {value!r}", "a non-empty relative path")
+    p = PurePosixPath(value.replace("\\", "/"))
+    w = PureWindowsPath(value)
+    if p.is_absolute() or w.is_absolute() or w.drive or value.startswith("~"):
+        raise ConfigError(
+            source, key, f"{value!r} is absolute", "a path relative to the output folder"
+        )
+    if any(part == ".." for part in p.parts):
+        raise ConfigError(
+            source, key, f"{value!r} leaves the output folder", "a relative path without '..'"
+        )
+    if not p.parts or all(part == "." for part in p.parts):
+        raise ConfigError(source, key, f"got {value!r}", "a sub-folder name")
+    return p
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """A copy of ``base`` with ``over`` merged in: tables merge recursively, anything else
+    (numbers, strings, arrays) replaces."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def parse_seed_spec(value: Any, source: str, key: str = "seeds") -> list[int]:
+    """Seeds from a list of integers or a string such as ``"0-99"`` or ``"0,3,5-7"``."""
+    from ground_station.report import parse_seeds
+
+    if isinstance(value, str):
+        try:
+            return parse_seeds(value)
+        except ConfigError:
+            raise ConfigError(
+                source, key, f"got {value!r}", 'a list of integers >= 0 or a range such as "0-99"'
+            ) from None
+    if isinstance(value, list) and value:
+        if all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in value):
+            if len(set(value)) != len(value):
+                raise ConfigError(source, key, "duplicated seeds", "distinct seeds")
+            return [int(s) for s in value]
+    raise ConfigError(
+        source, key, f"got {value!r}", 'a list of integers >= 0 or a range such as "0-99"'
+    )
+
+
+def fmt_value(v: Any) -> str:
+    """A sweep value as it appears in variant ids: 6 significant digits, or the string."""
+    if isinstance(v, float | int) and not isinstance(v, bool):
+        return format(float(v), ".6g")
+    return str(v)
+
+
+def doc_hash(doc: dict[str, Any]) -> str:
+    """Content hash of a scenario document (16 hex digits): resume only trusts a recorded run
+    whose variant still has this hash."""
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# ---- loading ------------------------------------------------------------------------------------
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign file; raises :class:`ConfigError` naming the file and key.
+
+    Loading executes nothing: the campaign and its scenario files are parsed with
+    :mod:`tomllib` and validated (every scenario and every sweep target is checked)."""
+    p = Path(path)
+    source = str(p)
+    try:
+        text = p.read_bytes()
+    except OSError as e:
+        raise ConfigError(
+            source, "<file>", f"cannot read: {e.strerror}", "a readable TOML file"
+        ) from None
+    try:
+        doc = tomllib.loads(text.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(source, "<file>", "not UTF-8 text", "a TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(source, "<toml>", str(e), "valid TOML") from None
+    return parse_campaign(doc, source, p.resolve().parent)
+
+
+def _read_scenario_doc(path: str, base_dir: Path, source: str, key: str) -> tuple:
+    from firmware_sim.scenario import PAPER_SCENARIOS, paper_scenario_path
+
+    if path.startswith("paper:"):
+        n_txt = path[len("paper:") :]
+        if not n_txt.isdigit() or int(n_txt) not in PAPER_SCENARIOS:
+            raise ConfigError(source, key, f"got {path!r}", "paper:1, paper:2 or paper:3")
+        n = int(n_txt)
+        file = paper_scenario_path(n)
+    else:
+        file = Path(path)
+        if not file.is_absolute():
+            file = base_dir / file
+        file = file.resolve()
+        n = None
+        for k in PAPER_SCENARIOS:
+            if file == paper_scenario_path(k):
+                n = k
+    try:
+        sdoc = tomllib.loads(file.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ConfigError(
+            source, key, f"cannot read scenario {str(file)!r}: {e.strerror}", "a scenario file"
+        ) from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise ConfigError(source, key, f"{file}: not a valid TOML file ({e})", "TOML") from None
+    return sdoc, str(file), n
+
+
+def _parse_scenarios(doc: dict, source: str, base_dir: Path) -> list[ScenarioEntry]:
+    from firmware_sim.scenario import parse_scenario
+
+    raw = doc.get("scenarios")
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(
+            source,
+            "scenarios",
+            "missing or empty" if raw is None else f"got {raw!r}",
+            'an array of scenario paths ("paper:1", "mine.toml") or [[scenarios]] tables',
+        )
+    over = doc.get("scenario_overrides", {})
+    if not isinstance(over, dict):
+        raise ConfigError(source, "scenario_overrides", f"got {over!r}", "a table")
+    out: list[ScenarioEntry] = []
+    seen: set[str] = set()
+    for i, e in enumerate(raw):
+        key = f"scenarios[{i}]"
+        if isinstance(e, str):
+            e = {"path": e}
+        if not isinstance(e, dict):
+            raise ConfigError(source, key, f"got {e!r}", "a path string or a table")
+        _only(e, SCENARIO_ENTRY_KEYS, source, f"{key}.")
+        path = e.get("path")
+        if not isinstance(path, str) or not path:
+            raise ConfigError(source, f"{key}.path", f"got {path!r}", "a scenario path or paper:N")
+        sdoc, file, paper_n = _read_scenario_doc(path, base_dir, source, f"{key}.path")
+        sets = e.get("set", {})
+        if not isinstance(sets, dict):
+            raise ConfigError(source, f"{key}.set", f"got {sets!r}", "a table of scenario keys")
+        merged = deep_merge(deep_merge(sdoc, over), sets)
+        if "faults" in e:
+            if not isinstance(e["faults"], list):
+                raise ConfigError(source, f"{key}.faults", "not an array", "an array of tables")
+            merged["faults"] = copy.deepcopy(e["faults"])
+        changed = set(over) | set(sets) | ({"faults"} if "faults" in e else set())
+        if changed - {"duration_s", "name", "description"}:
+            paper_n = None  # no longer the paper's scenario
+        sid = e.get("id")
+        if sid is None:
+            sid = f"s{paper_n}" if path.startswith("paper:") else Path(file).stem
+        if not isinstance(sid, str) or not sid or any(c in sid for c in "[]|,=\n"):
+            raise ConfigError(
+                source, f"{key}.id", f"got {sid!r}", "a non-empty id without [ ] | , ="
+            )
+        if sid in seen:
+            raise ConfigError(source, f"{key}.id", f"duplicate id {sid!r}", "distinct ids")
+        seen.add(sid)
+        try:
+            sc = parse_scenario(merged, file)
+        except ConfigError as err:
+            raise ConfigError(source, key, f"invalid scenario: {err}", "a valid scenario") from None
+        out.append(ScenarioEntry(sid, path, file, merged, paper_n, sc.duration_s))
+    return out
+
+
+def _selected_faults(
+    p: SweepParam, entry: ScenarioEntry, source: str
+) -> list[int]:  # indices into the entry's faults
+    faults = entry.doc.get("faults", [])
+    if p.fault is not None:
+        for i in p.fault:
+            if i >= len(faults):
+                raise ConfigError(
+                    source,
+                    f"{p.key}.fault",
+                    f"scenario {entry.id!r} has {len(faults)} fault segment(s), no faults[{i}]",
+                    f"an index < {len(faults)}",
+                )
+        return list(p.fault)
+    idx = [
+        i
+        for i, f in enumerate(faults)
+        if (p.channel is None or f.get("channel") == p.channel)
+        and (p.ftype is None or f.get("type") == p.ftype)
+    ]
+    if not idx:
+        raise ConfigError(
+            source,
+            f"{p.key}.channel" if p.channel else f"{p.key}.type",
+            f"no fault segment of scenario {entry.id!r} matches channel={p.channel!r} "
+            f"type={p.ftype!r}",
+            "a selector matching at least one [[faults]] segment",
+        )
+    return idx
+
+
+def _check_targets(p: SweepParam, entry: ScenarioEntry, source: str) -> None:
+    from firmware_sim.model.faults import _COMMON, _KIND_PARAMS
+
+    if p.kind not in FAULT_KINDS:
+        return
+    for i in _selected_faults(p, entry, source):
+        f = entry.doc["faults"][i]
+        kind = f.get("type")
+        if p.kind == "fault_scale" and kind not in MAGNITUDE_FIELDS:
+            raise ConfigError(
+                source,
+                f"{p.key}.fault",
+                f"faults[{i}] of scenario {entry.id!r} is a {kind!r} fault, which has no magnitude",
+                "a fault of type " + ", ".join(MAGNITUDE_FIELDS),
+            )
+        if p.kind == "fault_field":
+            allowed = (_COMMON | set(_KIND_PARAMS.get(kind, {}))) - {"note", "type"}
+            if p.fieldname not in allowed:
+                raise ConfigError(
+                    source,
+                    f"{p.key}.field",
+                    f"{p.fieldname!r} is not a field of faults[{i}] ({kind}) of {entry.id!r}",
+                    "one of " + ", ".join(sorted(allowed)),
+                )
+
+
+def _parse_param(d: Any, source: str, key: str, mode: str) -> SweepParam:
+    from firmware_sim.fcs import lmi
+
+    if not isinstance(d, dict):
+        raise ConfigError(source, key, f"got {d!r}", "a table")
+    _only(d, PARAM_KEYS, source, f"{key}.")
+    kind = d.get("kind")
+    if kind not in SWEEP_KINDS:
+        raise ConfigError(
+            source, f"{key}.kind", f"got {kind!r}", "one of " + ", ".join(SWEEP_KINDS)
+        )
+    fault = channel = ftype = fieldname = None
+    if kind in FAULT_KINDS:
+        if "fault" in d:
+            fv = d["fault"]
+            fl = fv if isinstance(fv, list) else [fv]
+            if not fl or not all(
+                isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in fl
+            ):
+                raise ConfigError(
+                    source,
+                    f"{key}.fault",
+                    f"got {fv!r}",
+                    "an index into faults[] or a list of them",
+                )
+            fault = tuple(fl)
+        channel, ftype = d.get("channel"), d.get("type")
+        for k, v in (("channel", channel), ("type", ftype)):
+            if v is not None and not isinstance(v, str):
+                raise ConfigError(source, f"{key}.{k}", f"got {v!r}", "a string")
+        if fault is None and channel is None and ftype is None:
+            raise ConfigError(
+                source, f"{key}.fault", "missing", "fault = INDEX or a channel/type selector"
+            )
+        if kind == "fault_field":
+            fieldname = d.get("field")
+            if not isinstance(fieldname, str):
+                raise ConfigError(
+                    source, f"{key}.field", f"got {fieldname!r}", "a fault field name"
+                )
+    else:
+        for k in ("fault", "channel", "type", "field", "keep_length"):
+            if k in d:
+                raise ConfigError(
+                    source, f"{key}.{k}", f"not used by a {kind} sweep", "no such key"
+                )
+    keep = d.get("keep_length", True)
+    if not isinstance(keep, bool):
+        raise ConfigError(source, f"{key}.keep_length", f"got {keep!r}", "true or false")
+    log = d.get("log", False)
+    if not isinstance(log, bool):
+        raise ConfigError(source, f"{key}.log", f"got {log!r}", "true or false")
+    numeric = kind != "observer_preset" and not (
+        kind == "fault_field" and fieldname in ("units", "channel", "time_origin")
+    )
+    values: tuple[Any, ...] | None = None
+    rng: tuple[float, float] | None = None
+    if "values" in d:
+        vs = d["values"]
+        if not isinstance(vs, list) or not vs:
+            raise ConfigError(source, f"{key}.values", f"got {vs!r}", "a non-empty array")
+        for j, v in enumerate(vs):
+            if numeric and not _isnum(v):
+                raise ConfigError(source, f"{key}.values[{j}]", f"got {v!r}", "a finite number")
+            if not numeric and not isinstance(v, str):
+                raise ConfigError(source, f"{key}.values[{j}]", f"got {v!r}", "a string")
+            if kind == "observer_preset" and v not in lmi.PRESETS:
+                raise ConfigError(
+                    source, f"{key}.values[{j}]", f"got {v!r}", "one of " + ", ".join(lmi.PRESETS)
+                )
+        values = tuple(float(v) if numeric else v for v in vs)
+        if len({fmt_value(v) for v in values}) != len(values):
+            raise ConfigError(source, f"{key}.values", "duplicated values", "distinct values")
+    if "range" in d:
+        r = d["range"]
+        if values is not None:
+            raise ConfigError(source, f"{key}.range", "both values and range", "one of them")
+        if not numeric or not (
+            isinstance(r, list) and len(r) == 2 and all(_isnum(v) for v in r) and r[0] < r[1]
+        ):
+            raise ConfigError(source, f"{key}.range", f"got {r!r}", "[low, high] with low < high")
+        if log and r[0] <= 0:
+            raise ConfigError(source, f"{key}.range", f"got {r!r}", "low > 0 with log = true")
+        rng = (float(r[0]), float(r[1]))
+        if mode == "grid":
+            steps = d.get("steps")
+            if not isinstance(steps, int) or isinstance(steps, bool) or steps < 2:
+                raise ConfigError(
+                    source, f"{key}.steps", f"got {steps!r}", "an integer >= 2 for a grid range"
+                )
+            pts = np.geomspace(rng[0], rng[1], steps) if log else np.linspace(rng[0], rng[1], steps)
+            values, rng = tuple(float(v) for v in pts), None
+    elif "steps" in d:
+        raise ConfigError(source, f"{key}.steps", "without range", "range = [low, high]")
+    if values is None and rng is None:
+        raise ConfigError(source, f"{key}.values", "missing", "values = [...] or range = [lo, hi]")
+    name = d.get("name")
+    if name is None:
+        name = {"fault_scale": "scale", "fault_onset": "onset", "wind_speed": "wind"}.get(kind)
+        name = name or {"uncertainty": "uncertainty", "observer_preset": "observer"}.get(kind)
+        name = name or fieldname
+    if not isinstance(name, str) or not name or any(c in name for c in "[]|,=\n"):
+        raise ConfigError(source, f"{key}.name", f"got {name!r}", "a name without [ ] | , =")
+    return SweepParam(
+        name=name,
+        kind=kind,
+        key=key,
+        fault=fault,
+        channel=channel,
+        ftype=ftype,
+        fieldname=fieldname,
+        values=values,
+        range=rng,
+        log=log,
+        keep_length=keep,
+    )
+
+
+def _parse_sweeps(doc: dict, source: str, entries: list[ScenarioEntry]) -> list[Sweep]:
+    raw = doc.get("sweeps", [])
+    if isinstance(raw, dict):
+        raw = [raw]
+    if not isinstance(raw, list):
+        raise ConfigError(source, "sweeps", f"got {raw!r}", "an array of [[sweeps]] tables")
+    ids = [e.id for e in entries]
+    out: list[Sweep] = []
+    for i, s in enumerate(raw):
+        key = f"sweeps[{i}]"
+        if not isinstance(s, dict):
+            raise ConfigError(source, key, f"got {s!r}", "a table")
+        _only(s, SWEEP_KEYS, source, f"{key}.")
+        mode = s.get("mode", "grid")
+        if mode not in ("grid", "random"):
+            raise ConfigError(source, f"{key}.mode", f"got {mode!r}", "grid or random")
+        samples = s.get("samples", 0)
+        seed = s.get("seed", 0)
+        if mode == "random":
+            if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
+                raise ConfigError(source, f"{key}.samples", f"got {samples!r}", "an integer >= 1")
+            if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+                raise ConfigError(source, f"{key}.seed", f"got {seed!r}", "an integer >= 0")
+        elif "samples" in s:
+            raise ConfigError(source, f"{key}.samples", "only for mode = random", "no samples")
+        scen = s.get("scenarios")
+        if scen is not None:
+            if not isinstance(scen, list) or not scen:
+                raise ConfigError(source, f"{key}.scenarios", f"got {scen!r}", "scenario ids")
+            for j, sid in enumerate(scen):
+                if sid not in ids:
+                    raise ConfigError(
+                        source, f"{key}.scenarios[{j}]", f"got {sid!r}", "one of " + ", ".join(ids)
+                    )
+            scen = tuple(scen)
+        params_raw = s.get("params")
+        if not isinstance(params_raw, list) or not params_raw:
+            raise ConfigError(source, f"{key}.params", "missing or empty", "[[sweeps.params]]")
+        params = tuple(
+            _parse_param(p, source, f"{key}.params[{j}]", mode) for j, p in enumerate(params_raw)
+        )
+        names = [p.name for p in params]
+        if len(set(names)) != len(names):
+            raise ConfigError(source, f"{key}.params", f"duplicate names {names}", "distinct names")
+        name = s.get("name", f"sweep{i}")
+        if not isinstance(name, str):
+            raise ConfigError(source, f"{key}.name", f"got {name!r}", "a string")
+        sw = Sweep(name, mode, params, int(samples), int(seed), scen)
+        for e in entries:
+            if scen is None or e.id in scen:
+                for p in params:
+                    _check_targets(p, e, source)
+        out.append(sw)
+    return out
+
+
+def parse_campaign(doc: dict[str, Any], source: str, base_dir: Path | None = None) -> Campaign:
+    """Validate a parsed campaign document; scenario paths are relative to ``base_dir``."""
+    from firmware_sim.scenario import CONTROLLERS
+
+    base_dir = Path(base_dir) if base_dir is not None else Path(source).resolve().parent
+    _only(doc, TOP_KEYS, source, "")
+    name = doc.get("name", Path(source).stem)
+    if not isinstance(name, str) or not name:
+        raise ConfigError(source, "name", f"got {name!r}", "a non-empty string")
+    desc = doc.get("description", "")
+    if not isinstance(desc, str):
+        raise ConfigError(source, "description", f"got {desc!r}", "a string")
+    entries = _parse_scenarios(doc, source, base_dir)
+    ctrls = doc.get("controllers")
+    if not isinstance(ctrls, list) or not ctrls:
+        raise ConfigError(
+            source, "controllers", f"got {ctrls!r}", "an array of " + ", ".join(CONTROLLERS)
+        )
+    for i, c in enumerate(ctrls):
+        if c not in CONTROLLERS:
+            raise ConfigError(
+                source, f"controllers[{i}]", f"got {c!r}", "one of " + ", ".join(CONTROLLERS)
+            )
+    if len(set(ctrls)) != len(ctrls):
+        raise ConfigError(source, "controllers", "duplicated controllers", "distinct names")
+    if "seeds" not in doc:
+        raise ConfigError(source, "seeds", "missing", 'a list of integers or a range "0-99"')
+    seeds = parse_seed_spec(doc["seeds"], source)
+    sweeps = _parse_sweeps(doc, source, entries)
+
+    met = doc.get("metrics", {})
+    if not isinstance(met, dict):
+        raise ConfigError(source, "metrics", f"got {met!r}", "a table")
+    _only(met, {"collect", "fail_above"}, source, "metrics.")
+    collect = met.get("collect", list(METRICS))
+    if not isinstance(collect, list) or not all(m in METRICS for m in collect):
+        raise ConfigError(
+            source, "metrics.collect", f"got {collect!r}", "an array of " + ", ".join(METRICS)
+        )
+    collect = list(dict.fromkeys(["diverged", *collect]))
+    fa_raw = met.get("fail_above", {})
+    if not isinstance(fa_raw, dict):
+        raise ConfigError(source, "metrics.fail_above", f"got {fa_raw!r}", "a table")
+    fail_above: dict[str, dict[str, float]] = {}
+    for group, tab in fa_raw.items():
+        k = f"metrics.fail_above.{group}"
+        if group not in ("rmse", "fe_rmse", "fe_rmse_lumped"):
+            raise ConfigError(source, k, "unknown metric", "rmse, fe_rmse or fe_rmse_lumped")
+        if group not in collect:
+            raise ConfigError(source, k, f"{group} is not collected", "it in metrics.collect")
+        if not isinstance(tab, dict):
+            raise ConfigError(source, k, f"got {tab!r}", "a table of name = threshold")
+        names = RMSE_NAMES if group == "rmse" else FE_NAMES
+        fail_above[group] = {}
+        for q, v in tab.items():
+            if q not in names:
+                raise ConfigError(
+                    source, f"{k}.{q}", "unknown quantity", "one of " + ", ".join(names)
+                )
+            if not _isnum(v) or v <= 0:
+                raise ConfigError(source, f"{k}.{q}", f"got {v!r}", "a threshold > 0")
+            fail_above[group][q] = float(v)
+
+    outp = doc.get("output", {})
+    if not isinstance(outp, dict):
+        raise ConfigError(source, "output", f"got {outp!r}", "a table")
+    _only(outp, {"dir", "report"}, source, "output.")
+    out_dir = str(safe_relative(outp.get("dir", name), source, "output.dir"))
+    report_dir = str(safe_relative(outp.get("report", "report"), source, "output.report"))
+
+    run = doc.get("run", {})
+    if not isinstance(run, dict):
+        raise ConfigError(source, "run", f"got {run!r}", "a table")
+    _only(run, {"batch_size"}, source, "run.")
+    batch = run.get("batch_size", DEFAULT_BATCH)
+    if not isinstance(batch, int) or isinstance(batch, bool) or not 1 <= batch <= MAX_BATCH:
+        raise ConfigError(
+            source, "run.batch_size", f"got {batch!r}", f"an integer in 1..{MAX_BATCH}"
+        )
+    c = Campaign(
+        name=name,
+        description=desc,
+        source=source,
+        scenarios=entries,
+        controllers=list(ctrls),
+        seeds=seeds,
+        sweeps=sweeps,
+        metrics=collect,
+        fail_above=fail_above,
+        output_dir=out_dir,
+        report_dir=report_dir,
+        batch_size=int(batch),
+        doc=doc,
+    )
+    expand_variants(c)  # catches colliding ids now
+    return c
+
+
+# ---- variants -----------------------------------------------------------------------------------
+def _points(sw: Sweep) -> list[dict[str, Any]]:
+    if sw.mode == "grid":
+        grids = [p.values or () for p in sw.params]
+        out = [{}]
+        for p, vals in zip(sw.params, grids, strict=True):
+            out = [{**pt, p.name: v} for pt in out for v in vals]
+        return out
+    rng = np.random.Generator(np.random.PCG64(sw.seed))
+    pts = []
+    for _ in range(sw.samples):
+        pt: dict[str, Any] = {}
+        for p in sw.params:
+            if p.values is not None:
+                pt[p.name] = p.values[int(rng.integers(len(p.values)))]
+            else:
+                lo, hi = p.range  # type: ignore[misc]
+                u = float(rng.random())
+                pt[p.name] = (
+                    float(math.exp(math.log(lo) + u * (math.log(hi) - math.log(lo))))
+                    if p.log
+                    else lo + u * (hi - lo)
+                )
+        pts.append(pt)
+    return pts
+
+
+def apply_param(doc: dict[str, Any], p: SweepParam, value: Any, entry: ScenarioEntry) -> None:
+    """Apply one sweep value to a scenario document in place (see docs/campaigns.md)."""
+    if p.kind in FAULT_KINDS:
+        for i in _selected_faults(p, entry, "<sweep>"):
+            f = doc["faults"][i]
+            if p.kind == "fault_scale":
+                for k in MAGNITUDE_FIELDS.get(f.get("type"), ()):
+                    if k in f:
+                        f[k] = f[k] * value
+            elif p.kind == "fault_field":
+                f[p.fieldname] = value
+            else:  # fault_onset
+                start = float(f.get("start_s", 0.0))
+                if p.keep_length and "end_s" in f:
+                    f["end_s"] = value + (float(f["end_s"]) - start)
+                f["start_s"] = value
+    elif p.kind == "wind_speed":
+        w = doc.setdefault("wind", {})
+        old = w.get("speed_mps", 0.0)
+        if "attitude_speed_mps" in w and old > 0:
+            w["attitude_speed_mps"] = w["attitude_speed_mps"] * value / old
+        w["speed_mps"] = value
+    elif p.kind == "uncertainty":
+        doc["uncertainty"] = {"all": value}
+    elif p.kind == "observer_preset":
+        obs = doc.setdefault("observer", {})
+        obs.setdefault("design", {})["preset"] = value
+
+
+def _faulted(doc: dict[str, Any]) -> tuple[str, ...]:
+    have = {f.get("channel") for f in doc.get("faults", []) if isinstance(f, dict)}
+    return tuple(c for c in FE_NAMES if c in have)
+
+
+def expand_variants(c: Campaign) -> list[Variant]:
+    """Every scenario variant of the campaign, in file order: for each scenario the union of the
+    points of the sweeps that apply to it, or the scenario itself when none does.
+
+    Builds documents only; a variant that a sweep makes invalid (say a loss of effectiveness
+    scaled past 1) is found when it runs, and its runs are recorded as errors."""
+    out: list[Variant] = []
+    seen: set[str] = set()
+    for e in c.scenarios:
+        sweeps = [s for s in c.sweeps if s.scenarios is None or e.id in s.scenarios]
+        pts: list[tuple[dict[str, Any], dict[str, SweepParam]]] = []
+        if not sweeps:
+            pts.append(({}, {}))
+        for sw in sweeps:
+            byname = {p.name: p for p in sw.params}
+            pts.extend((pt, byname) for pt in _points(sw))
+        for pt, byname in pts:
+            doc = copy.deepcopy(e.doc)
+            for name, v in pt.items():
+                apply_param(doc, byname[name], v, e)
+            vid = e.id
+            if pt:
+                vid += "[" + ",".join(f"{k}={fmt_value(v)}" for k, v in pt.items()) + "]"
+            if vid in seen:
+                if any(v.id == vid and v.doc != doc for v in out):
+                    raise ConfigError(
+                        c.source,
+                        "sweeps",
+                        f"two different variants are both named {vid!r}",
+                        "sweep points that differ in their 6 significant digits",
+                    )
+                continue
+            seen.add(vid)
+            dur = doc.get("duration_s", e.duration_s)
+            out.append(
+                Variant(
+                    id=vid,
+                    scenario_id=e.id,
+                    params=dict(pt),
+                    kinds={k: byname[k].kind for k in pt},
+                    doc=doc,
+                    source=e.source,
+                    hash=doc_hash(doc),
+                    paper_n=e.paper_n if not pt else None,
+                    duration_s=float(dur) if _isnum(dur) else e.duration_s,
+                    faulted=_faulted(doc),
+                )
+            )
+    return out
+
+
+# ---- running one unit ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Unit:
+    """A run unit: one vectorised Simulation call (variant, controller, seed batch)."""
+
+    variant: Variant
+    controller: str
+    seeds: tuple[int, ...]
+
+    def payload(self, metrics: Sequence[str], fail_above: dict, threads: int | None) -> dict:
+        v = self.variant
+        return {
+            "variant": v.id,
+            "scenario": v.scenario_id,
+            "params": v.params,
+            "hash": v.hash,
+            "doc": v.doc,
+            "source": v.source,
+            "controller": self.controller,
+            "seeds": list(self.seeds),
+            "metrics": list(metrics),
+            "fail_above": fail_above,
+            "threads": threads,
+        }
+
+
+def outcome(rec: dict[str, Any], fail_above: dict[str, dict[str, float]]) -> tuple[str, list[str]]:
+    """``ok``, ``over`` (a metric over its ``fail_above`` threshold: the list names them),
+    ``diverged`` or ``error`` for one record."""
+    if rec.get("status") != "ok":
+        return "error", []
+    if rec.get("diverged"):
+        return "diverged", []
+    over = []
+    for group, tab in fail_above.items():
+        vals = rec.get(group) or {}
+        for q, thr in tab.items():
+            v = rec.get("pos_rmse") if (group == "rmse" and q == "pos") else vals.get(q)
+            if v is None or not math.isfinite(v) or v > thr:
+                over.append(f"{group}.{q}")
+    return ("over" if over else "ok"), over
+
+
+def _base_record(p: dict, seed: int) -> dict[str, Any]:
+    return {
+        "variant": p["variant"],
+        "scenario": p["scenario"],
+        "params": p["params"],
+        "controller": p["controller"],
+        "seed": int(seed),
+        "hash": p["hash"],
+    }
+
+
+def _set_threads(n: int) -> None:
+    """Threads of the multi-core kernel for units flown by this thread (numba's setting is per
+    thread, so Dask worker threads each get their own)."""
+    import numba
+
+    numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+
+
+def run_unit(p: dict[str, Any]) -> list[dict[str, Any]]:
+    """Fly one run unit (a payload from :meth:`Unit.payload`) and return one record per seed.
+
+    Never raises for a bad run: an exception (an invalid variant, a controller that cannot be
+    built, a failing solve) becomes an ``error`` record for every seed of the unit."""
+    t0 = time.perf_counter()
+    seeds = p["seeds"]
+    try:
+        from firmware_sim.scenario import parse_scenario
+        from firmware_sim.sim import Simulation
+
+        if p.get("threads"):
+            _set_threads(int(p["threads"]))
+        sc = parse_scenario(p["doc"], p["source"])
+        sim = Simulation(sc, seeds=seeds, controller=p["controller"], log_every=0)
+        res = sim.run()
+    except Exception as e:  # recorded, the campaign goes on
+        wall = time.perf_counter() - t0
+        out = []
+        for s in seeds:
+            r = _base_record(p, s)
+            r.update(
+                status="error",
+                error=f"{type(e).__name__}: {e}",
+                outcome="error",
+                wall_s=wall / len(seeds),
+                batch=len(seeds),
+            )
+            out.append(r)
+        return out
+    wall = time.perf_counter() - t0
+    out = []
+    metrics = p["metrics"]
+    for i, s in enumerate(seeds):
+        div = res.diverged_at_s[i]
+        r = _base_record(p, s)
+        r.update(status="ok", error=None, diverged=div is not None, diverged_at_s=div)
+        if "rmse" in metrics:
+            rm = res.rmse(i)
+            r["rmse"] = rm
+            r["pos_rmse"] = math.sqrt(rm["x"] ** 2 + rm["y"] ** 2 + rm["z"] ** 2)
+        if "fe_rmse" in metrics:
+            r["fe_rmse"] = res.fe_rmse(i)
+        if "fe_rmse_lumped" in metrics:
+            r["fe_rmse_lumped"] = res.fe_rmse(i, lumped=True)
+        r["sim_s"] = res.ticks * res.dt if div is None else div
+        r["outcome"], r["over"] = outcome(r, p["fail_above"])
+        r["wall_s"] = wall / len(seeds)
+        r["batch"] = len(seeds)
+        out.append(r)
+    return out
+
+
+# ---- results files ------------------------------------------------------------------------------
+def record_key(r: dict[str, Any]) -> tuple[str, str, int]:
+    """The key of a run: (variant id, controller, seed)."""
+    return (r["variant"], r["controller"], int(r["seed"]))
+
+
+def read_results(path: str | Path) -> list[dict[str, Any]]:
+    """The records of a ``results.jsonl``: the last record of each key, in file order. A
+    truncated last line (a crash while writing) is ignored."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / RESULTS_FILE
+    if not p.exists():
+        return []
+    last: dict[tuple, dict[str, Any]] = {}
+    for line in p.read_text(encoding="utf-8").splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(r, dict) and {"variant", "controller", "seed"} <= r.keys():
+            k = record_key(r)
+            last.pop(k, None)
+            last[k] = r
+    return list(last.values())
+
+
+class ResultsWriter:
+    """Appends records to ``results.jsonl``, each batch flushed and fsynced before returning."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        # a crash may have left half a line: cut it so the next record starts on its own line
+        if path.exists() and path.stat().st_size:
+            data = path.read_bytes()
+            if not data.endswith(b"\n"):
+                with path.open("r+b") as f:
+                    f.truncate(data.rfind(b"\n") + 1)
+        self.f = path.open("a", encoding="utf-8")
+
+    def write(self, records: Iterable[dict[str, Any]]) -> None:
+        text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
+        self.f.write(text)
+        self.f.flush()
+        os.fsync(self.f.fileno())
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def _flat(r: dict[str, Any], param_names: Sequence[str]) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "variant": r["variant"],
+        "scenario": r["scenario"],
+        "controller": r["controller"],
+        "seed": r["seed"],
+        "status": r["status"],
+        "outcome": r.get("outcome"),
+        "diverged": r.get("diverged"),
+        "diverged_at_s": r.get("diverged_at_s"),
+    }
+    for n in param_names:
+        row[f"param.{n}"] = r.get("params", {}).get(n)
+    for q in RMSE_NAMES[:-1]:
+        row[f"rmse.{q}"] = (r.get("rmse") or {}).get(q)
+    row["rmse.pos"] = r.get("pos_rmse")
+    for g in ("fe_rmse", "fe_rmse_lumped"):
+        for ch in FE_NAMES:
+            row[f"{g}.{ch}"] = (r.get(g) or {}).get(ch)
+    row["over"] = ";".join(r.get("over") or [])
+    row["sim_s"] = r.get("sim_s")
+    row["wall_s"] = r.get("wall_s")
+    row["error"] = r.get("error") or ""
+    return row
+
+
+def write_csv(records: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Write records as CSV (one row per run; nested metrics as ``rmse.x`` etc.)."""
+    names = list(dict.fromkeys(n for r in records for n in r.get("params", {})))
+    rows = [_flat(r, names) for r in records]
+    with path.open("w", newline="", encoding="utf-8") as f:
+        cols = list(rows[0]) if rows else ["variant", "controller", "seed"]
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    return path
+
+
+def sort_records(records: Iterable[dict[str, Any]], plan: dict[str, Any]) -> list[dict[str, Any]]:
+    """Records in plan order (variant, controller, seed)."""
+    vorder = {v["id"]: i for i, v in enumerate(plan.get("variants", []))}
+    corder = {c: i for i, c in enumerate(plan.get("controllers", []))}
+    return sorted(
+        records,
+        key=lambda r: (
+            vorder.get(r["variant"], len(vorder)),
+            r["variant"],
+            corder.get(r["controller"], len(corder)),
+            r["controller"],
+            int(r["seed"]),
+        ),
+    )
+
+
+# ---- progress -----------------------------------------------------------------------------------
+class Progress:
+    """Runs done, runs/s, ETA and failures on ``stream``: a redrawn bar on a terminal, a plain
+    line every ``every_s`` seconds otherwise; ``enabled=False`` prints nothing."""
+
+    def __init__(
+        self, total: int, stream: TextIO | None = None, enabled: bool = True, every_s: float = 10.0
+    ) -> None:
+        self.total = total
+        self.stream = stream or sys.stderr
+        self.enabled = enabled
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_s = every_s
+        self.t0 = time.perf_counter()
+        self.t_last = -1e9
+        self.done = self.errors = self.diverged = 0
+
+    def update(self, records: Sequence[dict[str, Any]]) -> None:
+        self.done += len(records)
+        self.errors += sum(1 for r in records if r.get("status") != "ok")
+        self.diverged += sum(1 for r in records if r.get("diverged"))
+        self._show(final=False)
+
+    def _line(self) -> str:
+        el = time.perf_counter() - self.t0
+        rate = self.done / el if el > 0 else 0.0
+        left = self.total - self.done
+        eta = f"{left / rate:5.0f} s" if rate > 0 else "    ? s"
+        pct = self.done / self.total if self.total else 1.0
+        return (
+            f"{self.done}/{self.total} runs ({pct:4.0%}), {rate:6.1f} runs/s, ETA {eta}, "
+            f"{self.errors} failed, {self.diverged} diverged"
+        )
+
+    def _show(self, final: bool) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if self.tty:
+            if final or now - self.t_last > 0.1:
+                pct = self.done / self.total if self.total else 1.0
+                bar = "#" * int(30 * pct) + "-" * (30 - int(30 * pct))
+                self.stream.write(f"\r[{bar}] {self._line()} ")
+                self.stream.flush()
+                self.t_last = now
+        elif final or now - self.t_last >= self.every_s:
+            self.stream.write(f"campaign: {self._line()}\n")
+            self.stream.flush()
+            self.t_last = now
+
+    def close(self) -> None:
+        self._show(final=True)
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# ---- executors ----------------------------------------------------------------------------------
+def default_workers() -> int:
+    """The default ``--workers``: 1, i.e. in this process with the stepper's own multi-core
+    kernel (measured on the 2-core machine, docs/campaigns.md: the batch kernel already uses
+    both cores, and one process avoids the pool's start-up and its second copy of the compiled
+    code; two pool workers with one kernel thread each give the same throughput within noise)."""
+    return 1
+
+
+class _InlineExecutor:
+    """Runs units in this process, one at a time (parallel kernel inside)."""
+
+    def __init__(self) -> None:
+        self.slots = 1
+
+    def submit(self, payload: dict) -> Any:
+        return payload
+
+    def wait_any(self, pending: list) -> tuple[list, list]:
+        p = pending[0]
+        return [(p, run_unit(p))], pending[1:]
+
+    def close(self, cancel: bool = False) -> None:
+        pass
+
+
+class _PoolExecutor:
+    """A local :class:`concurrent.futures.ProcessPoolExecutor` (forkserver, else spawn)."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self.slots = 2 * workers
+        self._new_pool()
+
+    def _new_pool(self) -> None:
+        from concurrent.futures import ProcessPoolExecutor
+
+        methods = multiprocessing.get_all_start_methods()
+        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+
+    def submit(self, payload: dict) -> Any:
+        fut = self.pool.submit(run_unit, payload)
+        fut.payload = payload  # type: ignore[attr-defined]
+        return fut
+
+    def wait_any(self, pending: list) -> tuple[list, list]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        done, rest = wait(pending, return_when=FIRST_COMPLETED)
+        out = []
+        broken = False
+        for f in done:
+            try:
+                out.append((f.payload, f.result()))
+            except BrokenProcessPool as e:
+                broken = True
+                out.append((f.payload, _crash_records(f.payload, e)))
+        if broken:  # every other unit in flight died with it
+            for f in rest:
+                out.append((f.payload, _crash_records(f.payload, "worker pool broke")))
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self._new_pool()
+            rest = set()
+        return out, list(rest)
+
+    def close(self, cancel: bool = False) -> None:
+        self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
+
+
+class _DaskExecutor:
+    """Units as tasks on a Dask distributed cluster (``dask.distributed.Client``)."""
+
+    def __init__(self, scheduler: Any) -> None:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise ConfigError(
+                "--scheduler",
+                "scheduler",
+                "dask.distributed is not installed",
+                "pip install 'dask[distributed]'",
+            ) from None
+        if isinstance(scheduler, str):
+            try:
+                self.client = Client(scheduler, timeout=30)
+            except (OSError, TimeoutError, ValueError) as e:
+                raise ConfigError(
+                    "--scheduler",
+                    "scheduler",
+                    f"cannot reach the Dask scheduler {scheduler!r} ({e})",
+                    "the address of a running scheduler, tcp://HOST:8786",
+                ) from None
+            self._own = True
+        else:
+            self.client, self._own = scheduler, False
+        n = sum(self.client.nthreads().values()) or 1
+        self.slots = 2 * n
+
+    def submit(self, payload: dict) -> Any:
+        fut = self.client.submit(run_unit, payload, pure=False)
+        fut.payload = payload
+        return fut
+
+    def wait_any(self, pending: list) -> tuple[list, list]:
+        from dask.distributed import wait
+
+        res = wait(pending, return_when="FIRST_COMPLETED")
+        out = []
+        for f in res.done:
+            try:
+                out.append((f.payload, f.result()))
+            except Exception as e:  # a killed worker: the task failed, the campaign goes on
+                out.append((f.payload, _crash_records(f.payload, e)))
+        return out, list(res.not_done)
+
+    def close(self, cancel: bool = False) -> None:
+        if self._own:
+            self.client.close()
+
+
+def _crash_records(p: dict, e: Any) -> list[dict[str, Any]]:
+    out = []
+    for s in p["seeds"]:
+        r = _base_record(p, s)
+        r.update(
+            status="error",
+            error=f"worker died: {e}",
+            outcome="error",
+            wall_s=0.0,
+            batch=len(p["seeds"]),
+        )
+        out.append(r)
+    return out
+
+
+# ---- the campaign -------------------------------------------------------------------------------
+@dataclass
+class CampaignResult:
+    """What :func:`run_campaign` did: ``planned`` runs in total, ``ran`` in this call,
+    ``skipped`` (already recorded), ``errors`` (records with an error, this call),
+    ``complete`` (every planned run recorded), ``wall_s`` [s], ``sim_s`` (vehicle-seconds flown
+    in this call) and the paths written."""
+
+    out_dir: Path
+    planned: int
+    ran: int
+    skipped: int
+    errors: int
+    diverged: int
+    complete: bool
+    wall_s: float
+    sim_s: float
+    results: Path
+    csv: Path | None
+    report: Path | None
+
+    @property
+    def runs_per_s(self) -> float:
+        return self.ran / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def resolve_out_dir(c: Campaign, out: str | Path | None) -> Path:
+    """``out`` (``--out DIR``), else ``campaign-results/<output.dir>`` in the working directory."""
+    if out is not None:
+        return Path(out)
+    return Path(DEFAULT_OUTPUT_ROOT) / c.output_dir
+
+
+def plan_json(c: Campaign, variants: Sequence[Variant]) -> dict[str, Any]:
+    """The plan stored as ``campaign.json``: the campaign's settings and every variant."""
+    return {
+        "name": c.name,
+        "description": c.description,
+        "source": c.source,
+        "controllers": c.controllers,
+        "seeds": c.seeds,
+        "metrics": c.metrics,
+        "fail_above": c.fail_above,
+        "report_dir": c.report_dir,
+        "batch_size": c.batch_size,
+        "sweeps": [dataclasses.asdict(s) for s in c.sweeps],
+        "variants": [v.to_json() for v in variants],
+    }
+
+
+def load_plan(out_dir: str | Path) -> dict[str, Any]:
+    """The ``campaign.json`` of an output folder (empty dict when missing)."""
+    p = Path(out_dir) / PLAN_FILE
+    return json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
+
+
+def plan_units(
+    c: Campaign, variants: Sequence[Variant], done: set[tuple[str, str, int]], batch_size: int
+) -> list[Unit]:
+    """Run units for every run not in ``done``: per (variant, controller) the remaining seeds in
+    batches of ``batch_size`` (the seeds of a unit share a shape: one vectorised call)."""
+    units = []
+    for v in variants:
+        for ctrl in c.controllers:
+            todo = [s for s in c.seeds if (v.id, ctrl, s) not in done]
+            for k in range(0, len(todo), batch_size):
+                units.append(Unit(v, ctrl, tuple(todo[k : k + batch_size])))
+    return units
+
+
+def _budget(units: list[Unit], max_runs: int | None) -> list[Unit]:
+    if max_runs is None:
+        return units
+    out, n = [], 0
+    for u in units:
+        if n >= max_runs:
+            break
+        take = u.seeds[: max_runs - n]
+        out.append(Unit(u.variant, u.controller, take))
+        n += len(take)
+    return out
+
+
+def run_campaign(
+    campaign: Campaign | str | Path,
+    out_dir: str | Path | None = None,
+    *,
+    workers: int | None = None,
+    scheduler: Any = None,
+    resume: bool = False,
+    retry_errors: bool = False,
+    max_runs: int | None = None,
+    batch_size: int | None = None,
+    progress: bool | TextIO = True,
+    report: bool = True,
+    report_worst: int = 3,
+    on_records: Callable[[list[dict[str, Any]]], None] | None = None,
+) -> CampaignResult:
+    """Fly a campaign and write ``results.jsonl``, ``results.csv``, ``campaign.json`` and the
+    report into the output folder.
+
+    Args:
+        campaign: a :class:`Campaign` or the path of a campaign file.
+        out_dir: the output folder (default :func:`resolve_out_dir`).
+        workers: 1 (default): units in this process, the stepper's multi-core kernel inside;
+            N >= 2: a local process pool of N workers, each flying its units single-threaded.
+        scheduler: a Dask scheduler address (``tcp://HOST:8786``) or a ``Client``; replaces the
+            local executor.
+        resume: skip the runs already recorded in ``results.jsonl`` (same variant hash);
+            without it an existing non-empty results file is an error.
+        retry_errors: with ``resume``, fly again the runs whose record is an error.
+        max_runs: stop after this many runs (a run budget; the campaign is then incomplete and
+            ``resume`` finishes it).
+        batch_size: seeds per unit (default: the file's ``run.batch_size``).
+        progress: show progress on stderr (or on the given stream); False: silent.
+        report: write the report when every run is recorded.
+        report_worst: runs re-flown for the report's drill-down.
+        on_records: called with each unit's records once they are on disk.
+
+    KeyboardInterrupt propagates after the finished runs are on disk; only the units in flight
+    are lost.
+    """
+    c = load_campaign(campaign) if isinstance(campaign, str | Path) else campaign
+    out = resolve_out_dir(c, out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results = out / RESULTS_FILE
+    if results.exists() and results.stat().st_size and not resume:
+        raise ConfigError(
+            str(results),
+            "<file>",
+            "results from an earlier run exist",
+            "--resume to finish that campaign, or another --out folder",
+        )
+    variants = expand_variants(c)
+    hashes = {v.id: v.hash for v in variants}
+    done: set[tuple[str, str, int]] = set()
+    if resume:
+        for r in read_results(results):
+            if hashes.get(r["variant"]) != r.get("hash"):
+                continue  # the variant changed since: fly it again
+            if r.get("status") != "ok" and retry_errors:
+                continue
+            done.add(record_key(r))
+    planned = len(variants) * len(c.controllers) * len(c.seeds)
+    plan = plan_json(c, variants)
+    tmp = out / (PLAN_FILE + ".tmp")
+    tmp.write_text(json.dumps(plan, indent=1, default=str) + "\n", encoding="utf-8")
+    tmp.replace(out / PLAN_FILE)
+
+    units = _budget(plan_units(c, variants, done, batch_size or c.batch_size), max_runs)
+    total = sum(len(u.seeds) for u in units)
+    nw = default_workers() if workers is None else int(workers)
+    if nw < 1:
+        raise ConfigError("--workers", "workers", f"got {nw}", "an integer >= 1")
+    if scheduler is not None:
+        ex: Any = _DaskExecutor(scheduler)
+        threads: int | None = 1  # one kernel thread per Dask worker thread
+    elif nw == 1:
+        ex, threads = _InlineExecutor(), None  # every core
+    else:
+        ex, threads = _PoolExecutor(nw), max(1, (os.cpu_count() or 1) // nw)
+    stream = progress if not isinstance(progress, bool) else None
+    prog = Progress(total, stream, enabled=progress is not False)
+    writer = ResultsWriter(results)
+    t0 = time.perf_counter()
+    ran = errors = diverged = 0
+    sim_s = 0.0
+    queue: Iterator[Unit] = iter(units)
+    pending: list = []
+    try:
+        while True:
+            while len(pending) < ex.slots:
+                u = next(queue, None)
+                if u is None:
+                    break
+                pending.append(ex.submit(u.payload(c.metrics, c.fail_above, threads)))
+            if not pending:
+                break
+            finished, pending = ex.wait_any(pending)
+            for _, recs in finished:
+                writer.write(recs)
+                ran += len(recs)
+                errors += sum(1 for r in recs if r["status"] != "ok")
+                diverged += sum(1 for r in recs if r.get("diverged"))
+                sim_s += sum(r.get("sim_s", 0.0) for r in recs)
+                prog.update(recs)
+                if on_records:
+                    on_records(recs)
+    except BaseException:
+        ex.close(cancel=True)
+        writer.close()
+        prog.close()
+        raise
+    ex.close()
+    writer.close()
+    prog.close()
+    wall = time.perf_counter() - t0
+    final = read_results(results)
+    keys = {record_key(r) for r in final if hashes.get(r["variant"]) == r.get("hash")}
+    complete = all(
+        (v.id, ctl, s) in keys for v in variants for ctl in c.controllers for s in c.seeds
+    )
+    csv_path = rep = None
+    if complete:
+        current = [r for r in final if hashes.get(r["variant"]) == r.get("hash")]
+        csv_path = write_csv(sort_records(current, plan), out / CSV_FILE)
+        if report:
+            from ground_station.campaign_report import write_report
+
+            rep = write_report(out, worst=report_worst)
+    return CampaignResult(
+        out_dir=out,
+        planned=planned,
+        ran=ran,
+        skipped=len(done),
+        errors=errors,
+        diverged=diverged,
+        complete=complete,
+        wall_s=wall,
+        sim_s=sim_s,
+        results=results,
+        csv=csv_path,
+        report=rep,
+    )
+
+
+# ---- benchmark ----------------------------------------------------------------------------------
+def paper_campaign_path() -> Path:
+    """``scenarios/campaigns/paper.toml``."""
+    import scenarios
+
+    return Path(scenarios.__file__).resolve().parent / "campaigns" / "paper.toml"
+
+
+def benchmark_paper_campaign(
+    n_seeds: int = 100,
+    workers: int | None = None,
+    *,
+    dask_workers: int | None = None,
+    batch_size: int | None = None,
+    out_dir: str | Path | None = None,
+) -> dict[str, Any]:
+    """Time ``paper.toml`` (3 scenarios x 4 controllers x ``n_seeds`` seeds, 60 s each).
+
+    ``workers`` as in :func:`run_campaign`; ``dask_workers=N`` runs it instead on a fresh
+    local Dask cluster of N single-threaded worker processes (loopback; its start-up is not
+    timed). Compiled code is loaded before the clock starts (as a long campaign amortises it).
+    Returns ``runs``, ``wall_s``, ``runs_per_s``, ``sim_s`` (vehicle-seconds flown),
+    ``sim_s_per_wall_s``, ``workers`` and ``executor``."""
+    from firmware_sim.scenario import load_scenario, paper_scenario_path
+    from ground_station.report import warm_up
+
+    c = load_campaign(paper_campaign_path())
+    c = dataclasses.replace(c, seeds=list(range(n_seeds)))
+    if batch_size:
+        c.batch_size = batch_size
+    warm_up(load_scenario(paper_scenario_path(1)), c.controllers, 2 * 8)
+    cluster = client = None
+    try:
+        if dask_workers:
+            from dask.distributed import Client, LocalCluster
+
+            cluster = LocalCluster(
+                n_workers=dask_workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+            )
+            client = Client(cluster)
+            client.run(_worker_warm_up)
+        with tempfile.TemporaryDirectory() as td:
+            out = Path(out_dir) if out_dir else Path(td) / "bench"
+            r = run_campaign(
+                c, out, workers=workers, scheduler=client, progress=False, report=False
+            )
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    return {
+        "runs": r.ran,
+        "wall_s": r.wall_s,
+        "runs_per_s": r.runs_per_s,
+        "sim_s": r.sim_s,
+        "sim_s_per_wall_s": r.sim_s / r.wall_s if r.wall_s > 0 else 0.0,
+        "workers": dask_workers or workers or default_workers(),
+        "executor": "dask" if dask_workers else ("pool" if (workers or 1) > 1 else "inline"),
+        "errors": r.errors,
+    }
+
+
+def _worker_warm_up() -> None:
+    """Load the compiled stepper in a worker (before timing)."""
+    from firmware_sim.scenario import load_scenario, paper_scenario_path
+    from ground_station.report import warm_up
+
+    warm_up(load_scenario(paper_scenario_path(1)), ["absmc", "pid"], 1)
+
+
+# ---- command line -------------------------------------------------------------------------------
+def configure_campaign_parser(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``quadftc campaign``."""
+    p.add_argument("file", help="campaign TOML file (docs/campaigns.md)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="1 (default): in this process on every core; N >= 2: a local pool of N processes",
+    )
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address, tcp://HOST:8786")
+    p.add_argument("--resume", action="store_true", help="skip the runs already recorded")
+    p.add_argument(
+        "--retry-errors", action="store_true", help="with --resume: fly recorded errors again"
+    )
+    p.add_argument("--out", default=None, help="output folder (default campaign-results/<dir>)")
+    p.add_argument("--live", default=None, metavar="URL", help="fly against a live vehicle")
+    p.add_argument("--batch-size", type=int, default=None, help="seeds per vectorised call")
+    p.add_argument("--max-runs", type=int, default=None, help="stop after this many runs")
+    p.add_argument("--no-report", action="store_true", help="do not write the report")
+    p.add_argument("--worst", type=int, default=3, help="runs re-flown in the report drill-down")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def run_campaign_command(args: argparse.Namespace) -> int:
+    """``quadftc campaign``: 0 every run recorded without error, 1 some runs raised (recorded),
+    2 bad input or live mode, 130 interrupted (finish with ``--resume``)."""
+    err = sys.stderr
+    if args.live:
+        print(f"error: --live {args.live}: {LIVE_UNAVAILABLE}", file=err)
+        return EXIT_BAD_INPUT
+    try:
+        c = load_campaign(args.file)
+        if args.batch_size is not None and not 1 <= args.batch_size <= MAX_BATCH:
+            raise ConfigError("--batch-size", "batch_size", f"got {args.batch_size}", "1..1000")
+        if args.max_runs is not None and args.max_runs < 1:
+            raise ConfigError("--max-runs", "max_runs", f"got {args.max_runs}", "an integer >= 1")
+        r = run_campaign(
+            c,
+            args.out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            resume=args.resume,
+            retry_errors=args.retry_errors,
+            max_runs=args.max_runs,
+            batch_size=args.batch_size,
+            progress=not args.quiet,
+            report=not args.no_report,
+            report_worst=args.worst,
+        )
+    except ConfigError as e:
+        print(f"error: {e}", file=err)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(
+            "\ninterrupted: the finished runs are in results.jsonl; finish with --resume",
+            file=err,
+        )
+        return EXIT_INTERRUPTED
+    rate = (
+        f"{r.runs_per_s:.1f} runs/s, {r.sim_s / r.wall_s:.0f} simulated s per wall s"
+        if (r.wall_s > 0 and r.ran)
+        else "nothing to fly"
+    )
+    print(
+        f"campaign {c.name}: {r.ran} run(s) in {r.wall_s:.1f} s ({rate}); {r.skipped} already "
+        f"recorded; {r.errors} failed, {r.diverged} diverged; "
+        + ("complete" if r.complete else f"incomplete ({r.planned} planned): --resume finishes it"),
+        file=sys.stdout,
+    )
+    print(f"  results {r.results}", file=sys.stdout)
+    if r.report:
+        print(f"  report  {r.report}", file=sys.stdout)
+    return EXIT_RUN_ERRORS if r.errors else EXIT_OK
+
+
+def configure_report_parser(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``quadftc report``."""
+    p.add_argument("dir", help="a campaign output folder (with results.jsonl)")
+    p.add_argument("--worst", type=int, default=3, help="runs re-flown in the drill-down (0: none)")
+    p.add_argument("--out", default=None, help="report folder (default DIR/<output.report>)")
+
+
+def run_report_command(args: argparse.Namespace) -> int:
+    """``quadftc report DIR``: 0 written, 2 no results there."""
+    from ground_station.campaign_report import write_report
+
+    try:
+        path = write_report(Path(args.dir), worst=args.worst, report_dir=args.out)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"report {path}")
+    return EXIT_OK
+
+
+__all__ = [
+    "Campaign",
+    "CampaignResult",
+    "ScenarioEntry",
+    "Sweep",
+    "SweepParam",
+    "Unit",
+    "Variant",
+    "benchmark_paper_campaign",
+    "configure_campaign_parser",
+    "configure_report_parser",
+    "expand_variants",
+    "load_campaign",
+    "parse_campaign",
+    "read_results",
+    "run_campaign",
+    "run_campaign_command",
+    "run_report_command",
+    "run_unit",
+    "safe_relative",
+]
