@@ -316,8 +316,11 @@ def parse_scenario(doc: dict[str, Any], source: str) -> Scenario:
     )
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file. Raises :class:`ConfigError` naming the file and key."""
+def read_toml(path: str | Path) -> tuple[dict[str, Any], str]:
+    """Parse a TOML file (scenario or campaign) into a dict; return it with its source name.
+
+    Unreadable, non-UTF-8 or malformed files raise :class:`ConfigError` naming the file.
+    """
     p = Path(path)
     source = str(p)
     try:
@@ -332,6 +335,12 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ConfigError(source, "<file>", "not UTF-8 text", "a TOML file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(source, "<toml>", str(e), "valid TOML") from None
+    return doc, source
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file. Raises :class:`ConfigError` naming the file and key."""
+    doc, source = read_toml(path)
     return parse_scenario(doc, source)
 
 

@@ -282,21 +282,10 @@ def load_campaign(path: str | Path) -> Campaign:
 
     Loading executes nothing: the campaign and its scenario files are parsed with
     :mod:`tomllib` and validated (every scenario and every sweep target is checked)."""
-    p = Path(path)
-    source = str(p)
-    try:
-        text = p.read_bytes()
-    except OSError as e:
-        raise ConfigError(
-            source, "<file>", f"cannot read: {e.strerror}", "a readable TOML file"
-        ) from None
-    try:
-        doc = tomllib.loads(text.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ConfigError(source, "<file>", "not UTF-8 text", "a TOML file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(source, "<toml>", str(e), "valid TOML") from None
-    return parse_campaign(doc, source, p.resolve().parent)
+    from firmware_sim.scenario import read_toml
+
+    doc, source = read_toml(path)
+    return parse_campaign(doc, source, Path(path).resolve().parent)
 
 
 def _read_scenario_doc(path: str, base_dir: Path, source: str, key: str) -> tuple:

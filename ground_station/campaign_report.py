@@ -20,7 +20,6 @@ RMSE in channel units (``ground_station.report.FE_CHANNEL_INFO``).
 
 from __future__ import annotations
 
-import html
 import json
 import math
 import statistics
@@ -45,16 +44,14 @@ from ground_station.campaign import (
     sort_records,
 )
 from ground_station.report import (
-    _CSS,
     CONTROLLER_NOTES,
     FE_CHANNEL_INFO,
     PAPER_TABLE3,
     QUANTITIES,
     RUN_FIGURES,
     Table,
-    _img_data_uri,
-    _inline_html,
     _plt,
+    _render_html,
     _save,
     fmt_rmse,
     match_summary,
@@ -851,33 +848,7 @@ def write_report(
 
 
 def _render(title: str, sections: list[tuple[str, list[Any]]]) -> str:
-    out = [
-        "<!DOCTYPE html>",
-        '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{html.escape(title)}</title>",
-        f"<style>{_CSS}{_EXTRA_CSS}</style></head><body>",
-        f"<h1>{html.escape(title)}</h1>",
-    ]
-    for head, items in sections:
-        out.append(f"<h2>{html.escape(head)}</h2>")
-        for it in items:
-            if isinstance(it, Table):
-                out.append(it.html())
-            elif isinstance(it, tuple) and it[0] == "list":
-                out.append(
-                    '<ul class="verdict">'
-                    + "".join(f"<li>{_inline_html(s)}</li>" for s in it[1])
-                    + "</ul>"
-                )
-            elif isinstance(it, tuple) and it[0] == "fig":
-                out.append(
-                    f'<figure><img alt="{html.escape(it[1].stem)}" src="{_img_data_uri(it[1])}">'
-                    f"<figcaption>{_inline_html(it[2])}</figcaption></figure>"
-                )
-            else:
-                out.append(f"<p>{_inline_html(str(it))}</p>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
+    return _render_html(sections, title=title, extra_css=_EXTRA_CSS, list_class="verdict")
 
 
 __all__ = [

@@ -1219,21 +1219,29 @@ def _inline_html(s: str) -> str:
     return "".join(f"<code>{p}</code>" if k % 2 else p for k, p in enumerate(parts))
 
 
-def _render_html(sections: list[tuple[str, list[Any]]]) -> str:
+def _render_html(
+    sections: list[tuple[str, list[Any]]],
+    title: str = _TITLE,
+    extra_css: str = "",
+    list_class: str | None = None,
+) -> str:
+    """A self-contained HTML page: sections of tables, lists, embedded figures and paragraphs.
+    Shared by the reproduction report and the campaign report."""
     out = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{html.escape(_TITLE)}</title>",
-        f"<style>{_CSS}</style></head><body>",
-        f"<h1>{html.escape(_TITLE)}</h1>",
+        f"<title>{html.escape(title)}</title>",
+        f"<style>{_CSS}{extra_css}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
     ]
+    ul = f'<ul class="{list_class}">' if list_class else "<ul>"
     for head, items in sections:
         out.append(f"<h2>{html.escape(head)}</h2>")
         for it in items:
             if isinstance(it, Table):
                 out.append(it.html())
             elif isinstance(it, tuple) and it[0] == "list":
-                out.append("<ul>" + "".join(f"<li>{_inline_html(s)}</li>" for s in it[1]) + "</ul>")
+                out.append(ul + "".join(f"<li>{_inline_html(s)}</li>" for s in it[1]) + "</ul>")
             elif isinstance(it, tuple) and it[0] == "fig":
                 out.append(
                     f'<figure><img alt="{html.escape(it[1].stem)}" src="{_img_data_uri(it[1])}">'

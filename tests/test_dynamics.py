@@ -125,7 +125,7 @@ def test_observer_split_reassembles_eq15():
         x = rng.normal(0, 1, 12)
         U = rng.normal(0, 1, 4)
         xdot(x, U, 12.0, np.zeros(6), P, out)
-        phi(x, U, 12.0, P, A, B, ph)
+        phi(x, U, 12.0, P, A, B, ph, np.zeros(6))
         np.testing.assert_allclose(A @ x + B @ U + ph, out, rtol=1e-12, atol=1e-12)
     # Phi carries no term linear in the states A owns nor in U2..U4
     assert np.all(ph[[0, 2, 4, 6, 8, 10]] == 0.0)

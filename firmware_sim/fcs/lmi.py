@@ -922,16 +922,17 @@ def lipschitz_estimate(
     rng = np.random.default_rng(seed)
     u1max = 4 * af.K_p * af.omega_max**2
     out0 = np.zeros(12)
+    zero6 = np.zeros(6)
     out1 = np.zeros(12)
 
     def jac_norm(x: np.ndarray, U: np.ndarray, ob: float) -> float:
         J = np.zeros((12, 12))
-        phi(x, U, ob, P, A, B, out0)
+        phi(x, U, ob, P, A, B, out0, zero6)
         for j in range(12):
             h = 1e-6 * max(1.0, abs(x[j]))
             xp = x.copy()
             xp[j] += h
-            phi(xp, U, ob, P, A, B, out1)
+            phi(xp, U, ob, P, A, B, out1, zero6)
             J[:, j] = (out1 - out0) / h
         return float(np.linalg.norm(J, 2))
 

@@ -42,7 +42,7 @@ from numba import njit
 
 from firmware_sim.fcs import lmi
 from firmware_sim.model.airframe import Airframe
-from firmware_sim.model.dynamics import linear_split, xdot
+from firmware_sim.model.dynamics import linear_split, phi
 
 N_XBAR = lmi.N_XBAR  # 22
 N_Y = lmi.N_Y  # 12
@@ -205,29 +205,6 @@ def nuio_init(
 
 
 @njit(cache=True)
-def _phi_into(
-    x: np.ndarray,
-    U: np.ndarray,
-    omega_bar: float,
-    P: np.ndarray,
-    A: np.ndarray,
-    B: np.ndarray,
-    zero6: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """Phi(x, u) of eq. 16 = xdot(x, u, no faults/disturbance) - A x - B u, allocation-free (the
-    same as :func:`firmware_sim.model.dynamics.phi`, which allocates its zero vector)."""
-    xdot(x, U, omega_bar, zero6, P, out)
-    for i in range(12):
-        s = 0.0
-        for j in range(12):
-            s += A[i, j] * x[j]
-        for j in range(4):
-            s += B[i, j] * U[j]
-        out[i] -= s
-
-
-@njit(cache=True)
 def nuio_step(
     obs: np.ndarray,
     y: np.ndarray,
@@ -264,7 +241,7 @@ def nuio_step(
     for j in range(6):
         zero[j] = 0.0
     # Phi_0 = Phi(x_hat_{k-1}, U_{k-1}) straight into v[26:38]
-    _phi_into(obs[S_X : S_X + 12], U_prev, omega_bar_prev, P_nom, A, B, zero, ph)
+    phi(obs[S_X : S_X + 12], U_prev, omega_bar_prev, P_nom, A, B, ph, zero)
     for j in range(N_XBAR):
         v[j] = obs[S_Z + j]
     for j in range(4):
@@ -284,7 +261,7 @@ def nuio_step(
         xbar_hat_out[i] = h
     if cfg[2] != 0.0:
         # corrector: Phi linear over the step, z_k += Nd1 (Phi(x_hat_k, U_{k-1}) - Phi_0)
-        _phi_into(xbar_hat_out[0:12], U_prev, omega_bar_prev, P_nom, A, B, zero, ph1)
+        phi(xbar_hat_out[0:12], U_prev, omega_bar_prev, P_nom, A, B, ph1, zero)
         for j in range(12):
             ph1[j] -= ph[j]
         for i in range(N_XBAR):

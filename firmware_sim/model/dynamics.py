@@ -148,13 +148,15 @@ def phi(
     A: np.ndarray,
     B: np.ndarray,
     out: np.ndarray,
+    zero6: np.ndarray,
 ) -> None:
     """Phi(x, u) of eq. 16: eq. 15 without faults and disturbance, minus ``A x + B u``.
 
-    A and B come from :func:`linear_split` of the same P. ``out`` (12) receives Phi.
+    A and B come from :func:`linear_split` of the same P. ``out`` (12) receives Phi;
+    ``zero6`` is a caller-owned vector of six zeros (the absent faults and disturbance), so the
+    observer's 1 kHz step allocates nothing.
     """
-    zero = np.zeros(6)
-    xdot(x, U, omega_bar, zero, P, out)
+    xdot(x, U, omega_bar, zero6, P, out)
     for i in range(12):
         s = 0.0
         for j in range(12):
