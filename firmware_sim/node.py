@@ -33,6 +33,7 @@ from firmware_sim.model.faults import ACTUATOR_CHANNELS, SENSOR_CHANNELS, FaultS
 from firmware_sim.model.faults import parse_segment as _parse_segment
 from link import frames as fr
 from link.mavlink import Codec, dialect, tlog_write
+from link.transport import RELIABLE_MSG_IDS, Transport, UdpTransport
 from link.udp import UdpEndpoint
 
 mav = dialect()
@@ -125,14 +126,27 @@ def _int_from_param_float(v: float) -> int:
 
 @dataclass
 class Link:
-    """One UDP link: its endpoint, codec, per-message intervals [ticks] and upload state."""
+    """One link: its transport (:class:`link.transport.UdpTransport` for the GCS and API
+    links, :class:`link.zenoh_link.ZenohTransport` for ``--zenoh``; anything with ``send(data,
+    reliable=)``, ``recv_all()``, ``close()`` and ``closed``), its codec, per-message intervals
+    [ticks] and the last commands seen on it. ``describe`` is its row in the start-up table."""
 
     name: str
-    ep: UdpEndpoint
+    transport: Transport
     codec: Codec
     intervals: dict[int, int] = field(default_factory=dict)  # msgid -> ticks (0 = off)
     last_cmd: dict[tuple[int, int], tuple[tuple, float, int]] = field(default_factory=dict)
     last_signing_stats: tuple[int, int, int] = (0, 0, 0)
+    describe: tuple[str, str] = ("", "")
+
+    @property
+    def ep(self) -> UdpEndpoint | None:
+        """The UDP endpoint of a UDP link (None for other transports)."""
+        return getattr(self.transport, "endpoint", None)
+
+    @property
+    def closed(self) -> bool:
+        return bool(getattr(self.transport, "closed", False))
 
 
 @dataclass
@@ -180,11 +194,31 @@ class MavNode:
                 if bind is None:
                     continue
                 ep = UdpEndpoint(bind, remote, learn_partner=True)
-                codec = Codec(self.sysid, COMPID, self.key, link_id=len(self.links))
-                lk = Link(name, ep, codec)
-                self._default_intervals(lk)
-                self.links.append(lk)
-        except OSError:
+                h, p = ep.local_address
+                self._add_link(
+                    name,
+                    UdpTransport(ep),
+                    (f"{h}:{p}", f"{remote[0]}:{remote[1]}" if remote else "(first peer)"),
+                )
+            # Zenoh last: after every socket that can fail, and in the process that runs the
+            # loop (a Zenoh session must never cross a fork)
+            if cfg.zenoh_listen or cfg.zenoh_connect:
+                from link.zenoh_link import ZenohTransport
+
+                zt = ZenohTransport(
+                    "vehicle",
+                    str(self.sysid),
+                    listen=list(cfg.zenoh_listen) or None,
+                    connect=list(cfg.zenoh_connect) or None,
+                    mode=cfg.zenoh_mode,  # type: ignore[arg-type]
+                    config_file=cfg.zenoh_config,
+                )
+                where = ", ".join(
+                    [f"listen {e}" for e in cfg.zenoh_listen]
+                    + [f"connect {e}" for e in cfg.zenoh_connect]
+                )
+                self._add_link("ZEN", zt, (where, f"{zt.keys['down']} ({cfg.zenoh_mode})"))
+        except (OSError, ValueError):  # ZenohOpenError is a ConnectionError (an OSError)
             self.close()
             raise
         veh.params.on_change.append(self._param_changed)
@@ -197,6 +231,13 @@ class MavNode:
         self.home_global = fr.ned_to_global(n, e, d, *self.home)
 
     # ---- set-up ------------------------------------------------------------------------------
+    def _add_link(self, name: str, transport: Any, describe: tuple[str, str]) -> Link:
+        codec = Codec(self.sysid, COMPID, self.key, link_id=len(self.links))
+        lk = Link(name, transport, codec, describe=describe)
+        self._default_intervals(lk)
+        self.links.append(lk)
+        return lk
+
     def _ticks(self, hz: float) -> int:
         return 0 if hz <= 0 else max(1, round(1.0 / (hz * self.veh.dt)))
 
@@ -213,34 +254,31 @@ class MavNode:
     def describe_ports(self) -> str:
         """The bind/send table printed at start."""
         rows = [
-            "link  binds (UDP)            sends to",
-            "----  ----------------------  ----------------------",
+            "link  binds / endpoints          sends to",
+            "----  --------------------------  ----------------------",
         ]
         for lk in self.links:
-            h, p = lk.ep.local_address
-            r = lk.ep.remote
-            rows.append(
-                f"{lk.name:4}  {h + ':' + str(p):22}  "
-                f"{(r[0] + ':' + str(r[1])) if r else '(first peer)':22}"
-            )
+            local, remote = lk.describe
+            rows.append(f"{lk.name:4}  {local:26}  {remote}")
         rows.append(
             f"sysid {self.sysid} compid {COMPID}, MAVLink 2"
             + (", signing required" if self.key else "")
-            + "; replies go to the last peer heard on each link"
+            + "; UDP replies go to the last peer heard on each link"
         )
         return "\n".join(rows)
 
     @property
     def ports(self) -> dict[str, tuple[str, int]]:
-        """Bound addresses by link name (GCS, API)."""
-        return {lk.name: lk.ep.local_address for lk in self.links}
+        """Bound UDP addresses by link name (GCS, API)."""
+        return {lk.name: lk.ep.local_address for lk in self.links if lk.ep is not None}
 
     # ---- I/O ---------------------------------------------------------------------------------
     def _send(self, lk: Link, msgs: list[Any]) -> None:
-        if not msgs or lk.ep.closed:
+        if not msgs or lk.closed:
             return
         data = b"".join(lk.codec.encode(m) for m in msgs)
-        lk.ep.send(data)
+        # commands, acks, params, missions: BLOCK on Zenoh; telemetry: DROP (UDP: no effect)
+        lk.transport.send(data, reliable=any(m.get_msgId() in RELIABLE_MSG_IDS for m in msgs))
         if self._tlog is not None:
             tlog_write(self._tlog_buf, data, time.time())
 
@@ -254,9 +292,9 @@ class MavNode:
     def poll(self) -> None:
         """Receive and handle everything waiting on every link (non-blocking)."""
         for lk in self.links:
-            if lk.ep.closed:
+            if lk.closed:
                 continue
-            for data, _addr in lk.ep.recv_all():
+            for data in lk.transport.recv_all():
                 if self._tlog is not None:
                     try:
                         tlog_write(self._tlog_buf, data, time.time())
@@ -302,7 +340,10 @@ class MavNode:
 
     def close(self) -> None:
         for lk in self.links:
-            lk.ep.close()
+            try:
+                lk.transport.close()
+            except Exception as e:  # closing the others (and the tlog) must go on
+                self.veh.event("link_close_error", link=lk.name, error=repr(e))
         if self._tlog is not None:
             self._tlog.write(self._tlog_buf.getvalue())
             self._tlog.close()
@@ -595,7 +636,7 @@ class MavNode:
                 self._command(lk, m)
         elif t == "PARAM_REQUEST_LIST":
             if self._for_us(m):
-                self.reply(lk, *[self._param_value(i) for i in range(len(V.PARAMS))])
+                self.reply(lk, *[self._param_value(i) for i in range(len(self.veh.params.specs))])
         elif t == "PARAM_REQUEST_READ":
             if self._for_us(m):
                 self._param_read(lk, m)
@@ -888,13 +929,14 @@ class MavNode:
 
     # ---- parameters --------------------------------------------------------------------------
     def _param_value(self, i: int) -> Any:
-        spec = V.PARAMS[i]
+        specs = self.veh.params.specs
+        spec = specs[i]
         v = self.veh.params[spec.name]
         if spec.kind == "int":
             val, ptype = _f32_bits_from_int(int(v)), PARAM_TYPE_INT32
         else:
             val, ptype = float(v), PARAM_TYPE_REAL32
-        return mav.MAVLink_param_value_message(spec.name.encode(), val, ptype, len(V.PARAMS), i)
+        return mav.MAVLink_param_value_message(spec.name.encode(), val, ptype, len(specs), i)
 
     @staticmethod
     def _pid(m: Any) -> str:
@@ -905,21 +947,21 @@ class MavNode:
 
     def _param_read(self, lk: Link, m: Any) -> None:
         if m.param_index >= 0:
-            if m.param_index < len(V.PARAMS):
+            if m.param_index < len(self.veh.params.specs):
                 self.reply(lk, self._param_value(m.param_index))
             return
-        i = V.PARAM_INDEX.get(self._pid(m))
+        i = self.veh.params.index.get(self._pid(m))
         if i is not None:
             self.reply(lk, self._param_value(i))
 
     def _param_set(self, lk: Link, m: Any) -> None:
         veh = self.veh
         name = self._pid(m)
-        i = V.PARAM_INDEX.get(name)
+        i = veh.params.index.get(name)
         if i is None:
             veh.event("param_refused", name=name, reason="unknown")
             return  # PX4 stays silent for unknown names
-        spec = V.PARAMS[i]
+        spec = veh.params.specs[i]
         v = float(m.param_value)
         if spec.kind == "int":
             v = float(_int_from_param_float(v))

@@ -138,6 +138,8 @@ class ParamSpec:
     max: float
     units: str
     description: str
+    #: read-only: listed and readable, every PARAM_SET refused (the value echoed)
+    readonly: bool = False
 
 
 #: stream name -> (MAVLink message id, default rate [Hz], parameter name)
@@ -180,37 +182,178 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 PARAM_INDEX: dict[str, int] = {p.name: i for i, p in enumerate(PARAMS)}
 
+# ---- controller and observer gains (issue 5) ---------------------------------------------------
+#: ABSMC axis -> parameter infix (PX4's 16-character limit: QFTC_THE_DELTA is 14)
+ABSMC_AXIS_PARAM = {"phi": "PHI", "theta": "THE", "psi": "PSI", "x": "X", "y": "Y", "z": "Z"}
+#: ABSMC gain (absmc.GAIN_NAMES order) -> (suffix, min, max, description); ranges are wide
+#: enough for any sane tuning and exclude what breaks the law (negative gains, delta <= 0)
+ABSMC_GAIN_PARAM: dict[str, tuple[str, float, float, str]] = {
+    "k": ("K", 0.0, 100.0, "backstepping gain k1"),
+    "A1": ("A1", 0.0, 500.0, "sliding-surface gain A1"),
+    "A2": ("A2", 0.0, 500.0, "reaching-law gain A2"),
+    "k_s": ("KS", 0.0, 500.0, "fixed switching gain k_s"),
+    "beta": ("BETA", 0.0, 100.0, "adaptation rate beta of Gamma_hat"),
+    "sigma": ("SIG", 0.0, 10.0, "sigma-modification leak of Gamma_hat"),
+    "Gamma_max": ("GMAX", 0.0, 1000.0, "bound on the adaptive gain Gamma_hat"),
+    "delta": ("DELTA", 1e-4, 10.0, "boundary-layer width of sgn()"),
+}
+#: observer presets by QFTC_OBS_PRESET value (-1: the scenario's own design, when it is none)
+OBS_PRESET_NAMES: tuple[str, ...] = ("default", "quiet", "fast", "findings")
+
+
+def _axis_units(axis: str, gain: str) -> str:
+    """Units of one ABSMC gain, read off :func:`firmware_sim.fcs.absmc.axis_law` (s1 in the
+    axis unit, s2 in its rate): rad-based for the attitude axes, m-based for position."""
+    u = "rad" if axis in ("phi", "theta", "psi") else "m"
+    return {
+        "k": "1/s",
+        "A1": "1/s",
+        "A2": "1/s",
+        "k_s": f"{u}/s",
+        "beta": "1/s^2",
+        "sigma": "1/s",
+        "Gamma_max": f"{u}/s^2",
+        "delta": f"{u}, {u}/s",
+    }[gain]
+
+
+def _spec_around(
+    name: str, kind: str, value: float, lo: float, hi: float, units: str, desc: str, **kw: Any
+) -> ParamSpec:
+    """A spec whose range is widened, if needed, to hold ``value`` (a scenario may set gains
+    outside the default ranges; the vehicle must still list its own values as valid)."""
+    return ParamSpec(name, kind, float(value), min(lo, value), max(hi, value), units, desc, **kw)
+
+
+def absmc_param_specs(p: np.ndarray) -> tuple[ParamSpec, ...]:
+    """Parameter specs of the ABSMC gains packed in ``p`` (a ``sim.ctrl_p`` row, layout of
+    :func:`firmware_sim.fcs.absmc.AbsmcConfig.pack`); the defaults are the packed values."""
+    from firmware_sim.fcs import absmc
+
+    out: list[ParamSpec] = []
+    for a, axis in enumerate(absmc.AXES):
+        infix = ABSMC_AXIS_PARAM[axis]
+        for g, gname in enumerate(absmc.GAIN_NAMES):
+            suffix, lo, hi, desc = ABSMC_GAIN_PARAM[gname]
+            out.append(
+                _spec_around(
+                    f"QFTC_{infix}_{suffix}",
+                    "float",
+                    float(p[a * absmc.N_AXIS_GAINS + g]),
+                    lo,
+                    hi,
+                    _axis_units(axis, gname),
+                    f"ABSMC {axis}: {desc}",
+                )
+            )
+    out += [
+        _spec_around(
+            "QFTC_CF_WN", "float", float(p[absmc.P_WN]), 1.0, 200.0, "rad/s",
+            "ABSMC command filter natural frequency",
+        ),
+        _spec_around(
+            "QFTC_CF_ZETA", "float", float(p[absmc.P_ZETA]), 0.3, 3.0, "",
+            "ABSMC command filter damping ratio",
+        ),
+        _spec_around(
+            "QFTC_TILT_MAX", "float", float(p[absmc.P_TILT]), 0.05, 1.5, "rad",
+            "ABSMC tilt limit on phi_d, theta_d",
+        ),
+        _spec_around(
+            "QFTC_VEL_SRC", "int", float(p[absmc.P_VEL_SRC]), 0, 1, "",
+            "ABSMC velocity: 0 y_v - f_hat_s, 1 observer x_hat",
+        ),
+    ]  # fmt: skip
+    return tuple(out)
+
+
+def absmc_param_slot(name: str) -> int | None:
+    """The index in the ABSMC parameter vector of a QFTC_ gain parameter, or None."""
+    from firmware_sim.fcs import absmc
+
+    for a, axis in enumerate(absmc.AXES):
+        for g, gname in enumerate(absmc.GAIN_NAMES):
+            if name == f"QFTC_{ABSMC_AXIS_PARAM[axis]}_{ABSMC_GAIN_PARAM[gname][0]}":
+                return a * absmc.N_AXIS_GAINS + g
+    return {
+        "QFTC_CF_WN": absmc.P_WN,
+        "QFTC_CF_ZETA": absmc.P_ZETA,
+        "QFTC_TILT_MAX": absmc.P_TILT,
+        "QFTC_VEL_SRC": absmc.P_VEL_SRC,
+    }.get(name)
+
+
+def observer_param_specs(preset: int, gamma: float) -> tuple[ParamSpec, ...]:
+    """QFTC_OBS_PRESET (enum, see :data:`OBS_PRESET_NAMES`) and the read-only QFTC_OBS_GAMMA."""
+    return (
+        ParamSpec(
+            "QFTC_OBS_PRESET", "int", float(preset), -1 if preset < 0 else 0,
+            len(OBS_PRESET_NAMES) - 1, "",
+            "NUIO design: 0 default 1 quiet 2 fast 3 findings (-1 scenario); disarmed only",
+        ),
+        ParamSpec(
+            "QFTC_OBS_GAMMA", "float", float(gamma), 0.0, 1e9, "",
+            "H-infinity level certified by the active NUIO design (read-only)", readonly=True,
+        ),
+    )  # fmt: skip
+
 
 class Params:
     """Current parameter values with range checks. ``on_change(name, value)`` is called after an
-    accepted change."""
+    accepted change; ``checks[name](value)`` (optional) returns a refusal reason ("" = accept)
+    before it, for rules beyond the range (e.g. "only while disarmed").
 
-    def __init__(self) -> None:
-        self.values: dict[str, float] = {p.name: float(p.default) for p in PARAMS}
+    Args:
+        specs: the parameters of this vehicle (default :data:`PARAMS`; a vehicle adds its
+            controller's and observer's, see :meth:`Vehicle._param_specs`).
+    """
+
+    def __init__(self, specs: tuple[ParamSpec, ...] = PARAMS) -> None:
+        self.specs: tuple[ParamSpec, ...] = tuple(specs)
+        self.index: dict[str, int] = {p.name: i for i, p in enumerate(self.specs)}
+        if len(self.index) != len(self.specs):
+            raise ValueError("duplicate parameter names")
+        self.values: dict[str, float] = {p.name: float(p.default) for p in self.specs}
         self.on_change: list[Callable[[str, float], None]] = []
+        self.checks: dict[str, Callable[[float], str]] = {}
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
 
+    def __contains__(self, name: object) -> bool:
+        return name in self.index
+
     def spec(self, name: str) -> ParamSpec:
-        return PARAMS[PARAM_INDEX[name]]
+        return self.specs[self.index[name]]
 
     def set(self, name: str, value: float) -> tuple[bool, str]:
         """Set a parameter; returns (accepted, reason). Out-of-range, non-finite or (for an int
-        parameter) non-integral values are refused and the value is unchanged."""
-        if name not in PARAM_INDEX:
+        parameter) non-integral values, read-only parameters and values a check refuses are
+        refused and the value is unchanged."""
+        if name not in self.index:
             return False, f"unknown parameter {name}"
         s = self.spec(name)
+        if s.readonly:
+            return False, f"{name} is read-only"
         if not math.isfinite(value):
             return False, f"{name}: {value} is not finite"
         if s.kind == "int" and value != round(value):
             return False, f"{name}: {value} is not an integer"
         if not s.min <= value <= s.max:
             return False, f"{name}: {value:g} outside [{s.min:g}, {s.max:g}]"
+        check = self.checks.get(name)
+        if check is not None:
+            why = check(float(value))
+            if why:
+                return False, why
         self.values[name] = float(value)
         for cb in self.on_change:
             cb(name, float(value))
         return True, ""
+
+    def set_internal(self, name: str, value: float) -> None:
+        """Update a value from inside the vehicle (read-only parameters), without checks."""
+        self.values[name] = float(value)
 
 
 # ================================================================================================
@@ -287,6 +430,13 @@ class VehicleConfig:
     max_sim_s: float | None = None
     #: SCHED_FIFO priority for the loop's thread (0: the normal scheduler); needs root/CAP_SYS_NICE
     rt_priority: int = 0
+    #: Zenoh endpoints to listen on / connect to (``tcp/127.0.0.1:7447``); both empty: no Zenoh
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    #: Zenoh session mode: "peer" or "client" (towards a router)
+    zenoh_mode: str = "peer"
+    #: a json5 Zenoh config loaded first (TLS, user/password, ...)
+    zenoh_config: str | None = None
 
 
 # ================================================================================================
@@ -533,7 +683,13 @@ class Vehicle:
             sc, seeds=[seed], log_every=1, log_capacity=LOG_CAPACITY, unbounded=True
         )
         self.dt = self.sim.dt
-        self.params = Params()
+        self._pending_ctrl: dict[int, float] = {}  # ABSMC slot -> value, applied at next tick
+        self.obs_preset = -1  # QFTC_OBS_PRESET value of the active design
+        self.obs_gamma = math.nan
+        self.params = Params(self._param_specs())
+        self.params.on_change.append(self._gain_changed)
+        if "QFTC_OBS_PRESET" in self.params:
+            self.params.checks["QFTC_OBS_PRESET"] = self._check_obs_preset
         self.stats = LoopStats(cfg.speed)
         self.lock = threading.Lock()
         self.events: deque[tuple[int, str]] = deque()  # STATUSTEXTs to send (severity, text)
@@ -598,6 +754,71 @@ class Vehicle:
         self.node: Any = None  # set by attach_node
         self.stop_event = threading.Event()
         self.event("start", scenario=sc.name, seed=seed, speed=cfg.speed, scripted=self.scripted)
+
+    # ---- controller and observer parameters (issue 5) ----------------------------------------
+    @property
+    def absmc_active(self) -> bool:
+        """True when the active controller is an ABSMC variant (its gains are parameters)."""
+        from firmware_sim.fcs import absmc
+
+        return self.sim.controller in absmc.VARIANTS
+
+    def _param_specs(self) -> tuple[ParamSpec, ...]:
+        """:data:`PARAMS` plus the ABSMC gains (with an ABSMC controller; defaults: the gains
+        the simulation was built with) and the observer design (with the NUIO)."""
+        specs = list(PARAMS)
+        if self.absmc_active:
+            specs += absmc_param_specs(self.sim.ctrl_p[0])
+        if self.sim.observer == "nuio":
+            from firmware_sim.fcs import lmi
+
+            opts = self.scenario.observer.get("options") or lmi.DEFAULT_OPTIONS
+            for i, name in enumerate(OBS_PRESET_NAMES):
+                if lmi.PRESETS[name] == opts:
+                    self.obs_preset = i
+                    break
+            # the simulation loaded this design a moment ago: a cache hit
+            r = lmi.load_design(self.scenario.airframe, opts, self.dt)
+            self.obs_gamma = float(r.gamma) if r.gamma is not None else math.nan
+            specs += observer_param_specs(self.obs_preset, self.obs_gamma)
+        return tuple(specs)
+
+    def _gain_changed(self, name: str, value: float) -> None:
+        """An accepted ABSMC gain: queued, written into ``sim.ctrl_p[0]`` before the next step."""
+        slot = absmc_param_slot(name) if name.startswith("QFTC_") else None
+        if slot is not None and self.absmc_active:
+            self._pending_ctrl[slot] = value
+
+    def _check_obs_preset(self, value: float) -> str:
+        """PARAM_SET QFTC_OBS_PRESET: refused while armed; otherwise load the design (cached:
+        milliseconds; uncached: a solve of seconds, during which the loop stalls, disarmed) and
+        swap ``sim.obs_mats``. Returns a refusal reason, or "" when the new design is active."""
+        preset = int(value)
+        if preset == self.obs_preset:
+            return ""
+        if self.armed:
+            return "QFTC_OBS_PRESET: refused while armed (disarm first)"
+        if preset < 0:
+            return "QFTC_OBS_PRESET: -1 is only the scenario's own design"
+        from firmware_sim.fcs import lmi, nuio
+
+        name = OBS_PRESET_NAMES[preset]
+        try:
+            r = lmi.load_design(self.scenario.airframe, lmi.PRESETS[name], self.dt)
+            gains = nuio.discretise(r, self.dt)
+        except (lmi.DesignError, ValueError) as e:
+            return f"QFTC_OBS_PRESET: design {name} unavailable: {e}"[:200]
+        sim = self.sim
+        sim.nuio_gains = gains
+        sim.obs_mats = nuio.pack_mats(gains)
+        sim.obs_state[0] = 0.0  # restart the observer from the next measurement
+        sim.est[0] = 0.0
+        self.obs_preset = preset
+        self.obs_gamma = float(r.gamma) if r.gamma is not None else math.nan
+        self.params.set_internal("QFTC_OBS_GAMMA", self.obs_gamma)
+        self.say(SEV_INFO, f"Observer design {name} (gamma {self.obs_gamma:.3g})")
+        self.event("observer_design", preset=name, gamma=self.obs_gamma, source=r.source)
+        return ""
 
     # ---- small helpers -----------------------------------------------------------------------
     @property
@@ -898,6 +1119,10 @@ class Vehicle:
     def tick(self) -> None:
         """One 1 ms step: reference, advance, log, mode logic (commands were applied before)."""
         sim = self.sim
+        if self._pending_ctrl:
+            for slot, value in self._pending_ctrl.items():
+                sim.ctrl_p[0, slot] = value
+            self._pending_ctrl.clear()
         row = self._next_ref()
         if row is None:
             sim.advance(1)
@@ -1160,6 +1385,33 @@ def configure_parser(p: Any) -> None:
     )
     p.add_argument("--duration", type=float, default=None, help="stop after this sim time [s]")
     p.add_argument(
+        "--zenoh",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also serve MAVLink over Zenoh, listening on ENDPOINT (e.g. tcp/127.0.0.1:7447); "
+        "repeatable",
+    )
+    p.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also serve MAVLink over Zenoh, connecting to ENDPOINT (a peer or, with "
+        "--zenoh-mode client, a router); repeatable",
+    )
+    p.add_argument(
+        "--zenoh-mode",
+        choices=("peer", "client"),
+        default="peer",
+        help="Zenoh session mode (default peer; client towards a router)",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="json5 Zenoh config loaded first (TLS, transport/auth/usrpwd, ...)",
+    )
+    p.add_argument(
         "--rt-priority",
         type=int,
         default=0,
@@ -1191,6 +1443,10 @@ def config_from_args(args: Any) -> VehicleConfig:
         scripted=args.scripted,
         max_sim_s=args.duration,
         rt_priority=args.rt_priority,
+        zenoh_listen=tuple(getattr(args, "zenoh", None) or ()),
+        zenoh_connect=tuple(getattr(args, "zenoh_connect", None) or ()),
+        zenoh_mode=getattr(args, "zenoh_mode", "peer"),
+        zenoh_config=getattr(args, "zenoh_config", None),
     )
 
 
@@ -1208,20 +1464,22 @@ def run(args: Any) -> int:
         print(f"quadftc vehicle: {e}", file=sys.stderr)
         return 2
     veh = Vehicle(cfg)
-    try:
-        node = MavNode(veh)
-    except OSError as e:
-        print(f"quadftc vehicle: cannot bind: {e}", file=sys.stderr)
-        veh.close()
-        return 2
-    veh.attach_node(node)
-    print(node.describe_ports(), flush=True)
 
     def stop(_sig: int, _frm: Any) -> None:
         veh.stop_event.set()
 
+    # before the links open: a SIGTERM while Zenoh starts still ends in veh.close()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    try:
+        node = MavNode(veh)  # UDP sockets, then the Zenoh session (this process never forks)
+    except (OSError, ValueError) as e:
+        what = "cannot open Zenoh" if "Zenoh" in str(e) else "cannot bind"
+        print(f"quadftc vehicle: {what}: {e}", file=sys.stderr)
+        veh.close()
+        return 2
+    veh.attach_node(node)
+    print(node.describe_ports(), flush=True)
     try:
         veh.run()
     finally:

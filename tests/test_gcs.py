@@ -4,7 +4,6 @@ loopback. Every socket binds 127.0.0.1, every wait is bounded."""
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -285,13 +284,41 @@ def test_cli_against_a_vehicle(capsys: pytest.CaptureFixture[str]) -> None:
         stop(p)
 
 
-def test_zenoh_needs_a_vehicle_flag() -> None:
+@pytest.mark.slow
+def test_zenoh_vehicle_flag_cli_and_client_over_zenoh(capsys: pytest.CaptureFixture[str]) -> None:
+    """``quadftc vehicle --zenoh``: the CLI and the client reach it over Zenoh (UDP at the same
+    time); the UDP-vs-Zenoh, SIGKILL, read-only and fleet tests are in test_vehicle_zenoh.py."""
     out = subprocess.run(
-        [sys.executable, "-m", "firmware_sim", "--help"], capture_output=True, text=True, cwd=ROOT
+        [sys.executable, "-m", "firmware_sim", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
     ).stdout
-    if "--zenoh" not in out:
-        pytest.skip("the vehicle has no --zenoh flag yet: UDP-vs-Zenoh and read-only tests wait")
-    assert math.isfinite(1.0)
+    assert "--zenoh" in out and "--zenoh-connect" in out
+    port, zp = free_port(), free_port()
+    p = start_vehicle(port, "--zenoh", f"tcp/127.0.0.1:{zp}")
+    try:
+        url = f"zenoh://tcp/127.0.0.1:{zp}/1"
+        u = ["--url", url, "--timeout", "60"]
+        assert gcs.main(["status", *u]) == 0
+        assert "mode AUTO.LOITER" in capsys.readouterr().out
+        assert gcs.main(["params", "get", "QFTC_Z_A2", *u]) == 0
+        assert float(capsys.readouterr().out.strip()) == 5.0
+        with (
+            Vehicle.connect(url, timeout=30) as vz,
+            Vehicle.connect(f"udp://127.0.0.1:{port}", timeout=30) as vu,
+        ):
+            vz.wait_ready(20)
+            vz.arm()
+            vz.takeoff(1.0)
+            vz.wait_mode("AUTO.LOITER", 30)
+            vu.wait_for(lambda v: v.armed is True, 5)  # the UDP link sees the same vehicle
+            vz.land()
+            vz.wait_disarmed(60)
+            assert vz.acks_by_command[400] == 1 and vz.acks_by_command[22] == 1
+    finally:
+        stop(p)
 
 
 @pytest.mark.slow

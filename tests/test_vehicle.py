@@ -451,6 +451,85 @@ def test_offboard_needs_a_stream_and_falls_back_to_hold(flying):
     assert any("offboard lost" in t for t in cl.texts)
 
 
+def _param_list(cl: Client, timeout: float = 10.0) -> dict[str, Any]:
+    """PARAM_REQUEST_LIST: every PARAM_VALUE by name (bounded by ``timeout``)."""
+    cl.mav.param_request_list_send(1, 1)
+    got: dict[str, Any] = {}
+    first = cl.wait("PARAM_VALUE", timeout=timeout)
+    got[first.param_id] = first
+    end = time.monotonic() + timeout
+    while len(got) < first.param_count and time.monotonic() < end:
+        m = cl.recv(0.2)
+        if m is not None and m.get_type() == "PARAM_VALUE":
+            got[m.param_id] = m
+    assert len(got) == first.param_count, (len(got), first.param_count)
+    return got
+
+
+def test_controller_and_observer_gains_are_parameters(flying, tmp_path):
+    from firmware_sim.fcs import absmc, lmi
+    from firmware_sim.vehicle import absmc_param_slot
+
+    veh, cl = flying
+    got = _param_list(cl)
+    axes = ("PHI", "THE", "PSI", "X", "Y", "Z")
+    names = [f"QFTC_{a}_{g}" for a in axes for g in ("K", "A1", "A2", "KS", "BETA", "SIG")]
+    names += [f"QFTC_{a}_{g}" for a in axes for g in ("GMAX", "DELTA")]
+    for n in [*names, "QFTC_CF_WN", "QFTC_CF_ZETA", "QFTC_TILT_MAX", "QFTC_VEL_SRC"]:
+        assert n in got and got[n].param_type == 9 - 3 * (n == "QFTC_VEL_SRC"), n
+        spec = veh.params.spec(n)
+        assert spec.min <= got[n].param_value <= spec.max and spec.units is not None
+    # sane values: the packed defaults of the default scenario
+    for a, axis in zip(axes, absmc.AXES, strict=True):
+        sfx = ("K", "A1", "A2", "KS", "BETA", "SIG", "GMAX", "DELTA")
+        for g, want in zip(sfx, absmc.DEFAULT_GAINS[axis], strict=True):
+            assert got[f"QFTC_{a}_{g}"].param_value == pytest.approx(want, rel=1e-6)
+        assert got[f"QFTC_{a}_DELTA"].param_value > 0
+    assert got["QFTC_CF_WN"].param_value == pytest.approx(20.0)
+    assert int_param(got["QFTC_OBS_PRESET"]) == 0 and got["QFTC_OBS_PRESET"].param_type == 6
+    gamma0 = got["QFTC_OBS_GAMMA"].param_value
+    assert 0.0 < gamma0 < 10.0
+    # a set applies: echoed, re-read, and written into the controller's parameter vector
+    slot = absmc_param_slot("QFTC_Z_A2")
+    assert slot == 5 * absmc.N_AXIS_GAINS + 2
+    assert cl.param_set("QFTC_Z_A2", 6.5).param_value == pytest.approx(6.5)
+    cl.mav.param_request_read_send(1, 1, b"QFTC_Z_A2", -1)
+    assert cl.wait("PARAM_VALUE", lambda m: m.param_id == "QFTC_Z_A2").param_value == 6.5
+    end = time.monotonic() + 2.0
+    while veh.sim.ctrl_p[0, slot] != 6.5 and time.monotonic() < end:
+        time.sleep(0.01)
+    assert veh.sim.ctrl_p[0, slot] == 6.5
+    # out of range, non-positive delta, read-only: refused, the current value echoed, logged
+    assert cl.param_set("QFTC_Z_A2", 1e4).param_value == pytest.approx(6.5)
+    assert cl.param_set("QFTC_Z_DELTA", 0.0).param_value == pytest.approx(0.1)
+    assert cl.param_set("QFTC_OBS_GAMMA", 5.0).param_value == pytest.approx(gamma0)
+    assert veh.sim.ctrl_p[0, slot] == 6.5
+    # the observer design: a preset change while disarmed swaps the matrices
+    lmi.load_design(veh.scenario.airframe, lmi.PRESETS["quiet"], veh.dt)  # warm the cache
+    mats0 = veh.sim.obs_mats.copy()
+    pv = cl.param_set("QFTC_OBS_PRESET", 1, ptype=6)
+    assert int_param(pv) == 1
+    assert not np.array_equal(mats0, veh.sim.obs_mats)
+    cl.mav.param_request_read_send(1, 1, b"QFTC_OBS_GAMMA", -1)
+    g1 = cl.wait("PARAM_VALUE", lambda m: m.param_id == "QFTC_OBS_GAMMA").param_value
+    assert g1 != pytest.approx(gamma0) and g1 > 0
+    # ... and is refused while armed, with a clear STATUSTEXT
+    assert cl.cmd(400, 1) == 0
+    mats1 = veh.sim.obs_mats.copy()
+    pv = cl.param_set("QFTC_OBS_PRESET", 2, ptype=6)
+    assert int_param(pv) == 1
+    assert np.array_equal(mats1, veh.sim.obs_mats)
+    cl.wait("STATUSTEXT", lambda m: "armed" in m.text, timeout=3)
+    assert any("QFTC_OBS_PRESET" in t for t in cl.texts)
+    assert cl.param_set("QFTC_OBS_PRESET", 9, ptype=6) is not None  # out of range: echoed
+    assert veh.params["QFTC_OBS_PRESET"] == 1
+    text = (tmp_path / "events.jsonl").read_text()
+    refused = [ln for ln in text.splitlines() if '"param_refused"' in ln]
+    assert sum("QFTC_Z_A2" in ln for ln in refused) == 1
+    assert any("QFTC_OBS_PRESET" in ln and "armed" in ln for ln in refused)
+    assert '"observer_design"' in text
+
+
 def test_signing_required_for_commands(tmp_path):
     key = bytes(range(32))
     kf = tmp_path / "key.hex"

@@ -82,7 +82,7 @@ def test_mavproxy_through_stdin(tmp_path):
         veh.close()
         if p.poll() is None:
             p.kill()
-    assert "Received 28 parameters" in out
+    assert f"Received {len(veh.params.specs)} parameters" in out
     assert "MIS_TAKEOFF_ALT  2.5" in out
     assert veh.params["MIS_TAKEOFF_ALT"] == 2.0
     assert "COMPONENT_ARM_DISARM: ACCEPTED" in out
