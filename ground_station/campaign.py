@@ -26,6 +26,7 @@ channels in their channel units, see ``ground_station.report.FE_CHANNEL_INFO``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import csv
 import dataclasses
@@ -34,8 +35,11 @@ import json
 import math
 import multiprocessing
 import os
+import signal
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -106,9 +110,27 @@ RESULTS_FILE, CSV_FILE, PLAN_FILE = "results.jsonl", "results.csv", "campaign.js
 #: fields of a record that depend on the execution, not on the run (excluded from comparisons)
 TIMING_FIELDS = ("wall_s", "batch")
 EXIT_OK, EXIT_RUN_ERRORS, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-LIVE_UNAVAILABLE = (
-    "live mode needs the ground station (issue 6), not available in this version; "
-    "run the campaign in batch mode (without --live)"
+#: ``--live`` values that mean "start a fresh vehicle process per run on a free loopback port"
+LIVE_SPAWN_URLS = ("spawn", "udp://127.0.0.1:0", "udp://localhost:0")
+#: default ``--live-speed``: the vehicle's loop unpaced. Telemetry is scheduled in simulation
+#: ticks (50 Hz of simulation time whatever the speed), so the speed changes only the wall time
+DEFAULT_LIVE_SPEED = "max"
+#: default bound on one live run's wall time beyond its vehicle's start-up [s]
+DEFAULT_LIVE_TIMEOUT_S = 300.0
+#: the vehicle flies this much simulation time past the scenario's end (the last samples)
+LIVE_TAIL_S = 0.2
+#: telemetry rate asked of the vehicle for the streams the score uses [Hz of simulation time]
+LIVE_RATE_HZ = 50.0
+#: streams whose rate is raised to :data:`LIVE_RATE_HZ` (the controller state is 10 Hz by default)
+LIVE_STREAM_PARAMS = ("QFTC_SR_CTRL",)
+#: an injected segment whose onset the vehicle moved by more than this was late [s]
+LIVE_ONSET_TOL_S = 0.5e-3
+#: fault requests go at least this much wall time ahead of their onset [s]
+LIVE_LEAD_WALL_S = 0.5
+LIVE_NO_RESET = (
+    "flying a campaign against an already-running vehicle is not supported: the vehicle cannot "
+    "be reset between runs (state, seed, controller and clock carry over); use --live spawn, "
+    "which starts a fresh vehicle process for every run on a free loopback port"
 )
 
 
@@ -1327,6 +1349,9 @@ def run_campaign(
     report: bool = True,
     report_worst: int = 3,
     on_records: Callable[[list[dict[str, Any]]], None] | None = None,
+    live: str | None = None,
+    live_speed: str = DEFAULT_LIVE_SPEED,
+    live_timeout_s: float = DEFAULT_LIVE_TIMEOUT_S,
 ) -> CampaignResult:
     """Fly a campaign and write ``results.jsonl``, ``results.csv``, ``campaign.json`` and the
     report into the output folder.
@@ -1348,11 +1373,28 @@ def run_campaign(
         report: write the report when every run is recorded.
         report_worst: runs re-flown for the report's drill-down.
         on_records: called with each unit's records once they are on disk.
+        live: ``"spawn"`` (or ``udp://127.0.0.1:0``): fly every run live, one at a time, each
+            against a fresh vehicle process over MAVLink (:func:`fly_live`); records get
+            ``mode: "live"``. A URL of a running vehicle raises ConfigError (no reset).
+        live_speed: the live vehicles' ``--speed`` (a factor or ``max``).
+        live_timeout_s: bound on one live run's wall time [s].
 
     KeyboardInterrupt propagates after the finished runs are on disk; only the units in flight
     are lost.
     """
     c = load_campaign(campaign) if isinstance(campaign, str | Path) else campaign
+    if live is not None:
+        check_live_url(live)
+        from firmware_sim.vehicle import parse_speed
+
+        try:
+            parse_speed(live_speed)
+        except ValueError:
+            raise ConfigError(
+                "--live-speed", "live_speed", f"got {live_speed!r}", "a factor > 0 or max"
+            ) from None
+        if scheduler is not None:
+            raise ConfigError("--live", "live", "with --scheduler", "one of --live, --scheduler")
     out = resolve_out_dir(c, out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = out / RESULTS_FILE
@@ -1375,17 +1417,22 @@ def run_campaign(
             done.add(record_key(r))
     planned = len(variants) * len(c.controllers) * len(c.seeds)
     plan = plan_json(c, variants)
+    plan["mode"] = "live" if live is not None else "batch"
     tmp = out / (PLAN_FILE + ".tmp")
     tmp.write_text(json.dumps(plan, indent=1, default=str) + "\n", encoding="utf-8")
     tmp.replace(out / PLAN_FILE)
 
-    units = _budget(plan_units(c, variants, done, batch_size or c.batch_size), max_runs)
+    size = 1 if live is not None else (batch_size or c.batch_size)
+    units = _budget(plan_units(c, variants, done, size), max_runs)
     total = sum(len(u.seeds) for u in units)
     nw = default_workers() if workers is None else int(workers)
     if nw < 1:
         raise ConfigError("--workers", "workers", f"got {nw}", "an integer >= 1")
-    if scheduler is not None:
-        ex: Any = _DaskExecutor(scheduler)
+    if live is not None:
+        ex: Any = _LiveExecutor(str(live_speed), float(live_timeout_s))
+        threads: int | None = None
+    elif scheduler is not None:
+        ex = _DaskExecutor(scheduler)
         threads: int | None = 1  # one kernel thread per Dask worker thread
     elif nw == 1:
         ex, threads = _InlineExecutor(), None  # every core
@@ -1454,6 +1501,439 @@ def run_campaign(
         csv=csv_path,
         report=rep,
     )
+
+
+# ---- live mode ----------------------------------------------------------------------------------
+def check_live_url(url: str) -> str:
+    """Validate a ``--live`` value; returns ``"spawn"``. Raises :class:`ConfigError` for a URL
+    of an already-running vehicle (it cannot be reset between runs) or a non-loopback one."""
+    u = str(url).strip()
+    if u.lower() in LIVE_SPAWN_URLS:
+        return "spawn"
+    if u.startswith(("udp://", "zenoh://", "tcp://")):
+        raise ConfigError("--live", "live", f"{u!r}: {LIVE_NO_RESET}", "--live spawn")
+    raise ConfigError(
+        "--live", "live", f"got {u!r}", "spawn (or udp://127.0.0.1:0): a vehicle per run"
+    )
+
+
+def _toml_key(k: str) -> str:
+    ok = k and all(c.isalnum() or c in "_-" for c in k) and k.isascii()
+    return k if ok else json.dumps(k)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def toml_dumps(doc: dict[str, Any]) -> str:
+    """A TOML document for a parsed scenario document (scalars, arrays, tables, arrays of
+    tables). Checked: :func:`tomllib.loads` of the result equals ``doc``, else ValueError."""
+    lines: list[str] = []
+
+    def table(d: dict[str, Any], prefix: str) -> None:
+        subs = []
+        for k, v in d.items():
+            if isinstance(v, dict):
+                subs.append((k, v, False))
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                subs.append((k, v, True))
+            else:
+                lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        for k, v, many in subs:
+            name = f"{prefix}{_toml_key(k)}"
+            for item in v if many else [v]:
+                lines.append("")
+                lines.append(f"[[{name}]]" if many else f"[{name}]")
+                table(item, name + ".")
+
+    table(doc, "")
+    text = "\n".join(lines) + "\n"
+    if tomllib.loads(text) != doc:
+        raise ValueError("the scenario document does not survive a TOML round trip")
+    return text
+
+
+def live_vehicle_doc(doc: dict[str, Any], controller: str) -> dict[str, Any]:
+    """The scenario document a live run's vehicle flies: the variant without its ``[[faults]]``
+    (they are injected over the link) and with the run's controller."""
+    out = copy.deepcopy(doc)
+    out.pop("faults", None)
+    out["controller"] = {**out.get("controller", {}), "type": controller}
+    return out
+
+
+def live_fault_requests(segments: Sequence[Any]) -> list[list[tuple[float, str, str, dict]]]:
+    """The QFTC_FAULT_INJECT requests of each fault segment, in file order, from
+    :func:`ground_station.demo._fault_requests` with ``t0 = 0`` (a scripted vehicle's clock is
+    the batch run's). File order keeps each segment's index, hence its noise stream, the same
+    as in batch mode; for the same reason a drift with ``time_origin = "run_start"`` goes as one
+    segment with that origin (the demo's drift-plus-bias pair is for a helix started at
+    ``t0 > 0``; here the vehicle's run start is the batch run's, and an extra segment would
+    shift the noise streams of the segments after it)."""
+    from ground_station.demo import _fault_requests
+
+    out = []
+    for s in segments:
+        reqs = _fault_requests([s], 0.0)
+        if s.kind == "drift" and s.time_origin == "run_start":
+            onset, ch, kind, params = reqs[0]
+            reqs = [(onset, ch, kind, {**params, "time_origin": "run_start"})]
+        out.append(reqs)
+    return out
+
+
+class _LiveTelemetry:
+    """Collects the scored streams in the client's receiver thread (plain tuples, cheap)."""
+
+    def __init__(self) -> None:
+        self.att: dict[int, tuple[float, ...]] = {}
+        self.pos: dict[int, tuple[float, float, float]] = {}
+        self.ctrl: dict[int, tuple[float, float]] = {}
+        self.est: dict[int, tuple[float, ...]] = {}
+        self.truth: dict[int, tuple[float, ...]] = {}
+        self.failsafe_t: float | None = None
+
+    def attach(self, v: Any) -> list[Callable[[], None]]:
+        def att(m: Any) -> None:
+            self.att[int(m.time_boot_ms)] = (
+                m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed
+            )  # fmt: skip
+
+        def pos(m: Any) -> None:
+            self.pos[int(m.time_boot_ms)] = (m.x, m.y, m.z)
+
+        def ctrl(m: Any) -> None:
+            self.ctrl[round(m.time_usec / 1000)] = (m.phi_d, m.theta_d)
+
+        def est(m: Any) -> None:
+            self.est[round(m.time_usec / 1000)] = (*m.f_hat_a, *m.f_hat_s)
+
+        def truth(m: Any) -> None:
+            self.truth[round(m.time_usec / 1000)] = (*m.f_a, *m.f_s, *m.d0)
+
+        return [
+            v.on("ATTITUDE", att),
+            v.on("LOCAL_POSITION_NED", pos),
+            v.on("QFTC_CONTROLLER_STATE", ctrl),
+            v.on("QFTC_FAULT_ESTIMATE", est),
+            v.on("QFTC_FAULT_TRUTH", truth),
+        ]
+
+
+def _weighted_rms(k: np.ndarray, e: np.ndarray) -> float:
+    """RMS of samples ``e`` (rows) at ticks ``k`` (sorted), each weighted by the ticks it stands
+    for (the gap to the next sample; uniform sampling gives the plain RMS)."""
+    if k.size == 0:
+        return math.nan
+    if k.size == 1:
+        return float(np.sqrt(np.mean(e**2)))
+    gaps = np.diff(k).astype(float)
+    w = np.append(gaps, np.median(gaps))
+    return float(np.sqrt(np.sum(w * e**2) / np.sum(w)))
+
+
+def live_score(
+    tel: _LiveTelemetry, sc: Any, n_ticks: int, metrics: Sequence[str]
+) -> dict[str, Any]:
+    """Table 3's tracking RMSE and the fault-estimation RMSE of a live run from its telemetry,
+    over the ticks ``0 <= k < n_ticks`` the batch run scores (``n_ticks``: the run's length,
+    or its divergence tick).
+
+    Pairing (node.py emits after stepping tick k, stamped (k + 1) dt): ATTITUDE and
+    LOCAL_POSITION_NED stamped k carry the state x_k the batch metric compares at tick k, so
+    psi, x, y, z are scored against the scenario's reference evaluated here at k dt. The desired
+    angles (QFTC_CONTROLLER_STATE) stamped k + 1 are the controller's output of tick k: phi and
+    theta are compared with the attitude stamped k + 1 taken back one tick along its Euler rates.
+    QFTC_FAULT_ESTIMATE and QFTC_FAULT_TRUTH stamped k + 1 both hold tick k's values."""
+    from link import frames as fr
+
+    dt = sc.dt_s
+    out: dict[str, Any] = {"samples": {}}
+    if "rmse" in metrics:
+        ks = np.array(sorted(k for k in tel.att if k in tel.pos and 0 <= k < n_ticks), dtype=int)
+        if ks.size == 0:
+            raise RuntimeError("no attitude/position telemetry received")
+        a = np.array([tel.att[k] for k in ks])
+        p = np.array([tel.pos[k] for k in ks])
+        ref = sc.reference.evaluate_packed(ks * dt)
+        _, _, psi = fr.att_frd_to_paper(a[:, 0], a[:, 1], a[:, 2])
+        px, py, pz = fr.pos_ned_to_paper(p[:, 0], p[:, 1], p[:, 2])
+        e_psi = np.asarray(fr.wrap_pi(np.asarray(psi) - ref[:, 15]))
+        rm = {
+            "psi": _weighted_rms(ks, e_psi),
+            "x": _weighted_rms(ks, np.asarray(px) - ref[:, 0]),
+            "y": _weighted_rms(ks, np.asarray(py) - ref[:, 1]),
+            "z": _weighted_rms(ks, np.asarray(pz) - ref[:, 2]),
+        }
+        kc = np.array(sorted(k for k in tel.ctrl if k in tel.att and 1 <= k <= n_ticks), dtype=int)
+        if kc.size == 0:
+            raise RuntimeError("no controller-state telemetry received")
+        a = np.array([tel.att[k] for k in kc])
+        c = np.array([tel.ctrl[k] for k in kc])
+        phi, theta, _ = fr.att_frd_to_paper(a[:, 0], a[:, 1], a[:, 2])
+        rd, pd, _yd = fr.body_rates_to_euler_rates(a[:, 0], a[:, 1], a[:, 3], a[:, 4], a[:, 5])
+        phid, thetad, _ = fr.rates_frd_to_paper(rd, pd, _yd)
+        phi0 = np.asarray(phi) - dt * np.asarray(phid)  # x_k from x_{k+1}
+        theta0 = np.asarray(theta) - dt * np.asarray(thetad)
+        rm["phi"] = _weighted_rms(kc, phi0 - c[:, 0])
+        rm["theta"] = _weighted_rms(kc, theta0 - c[:, 1])
+        out["rmse"] = {n: rm[n] for n in ("phi", "theta", "psi", "x", "y", "z")}
+        out["samples"]["rmse"] = int(ks.size)
+        out["samples"]["angles"] = int(kc.size)
+    if "fe_rmse" in metrics or "fe_rmse_lumped" in metrics:
+        kf = np.array(sorted(k for k in tel.est if k in tel.truth and 1 <= k <= n_ticks), dtype=int)
+        if kf.size == 0:
+            raise RuntimeError("no fault estimate/truth telemetry received")
+        est = np.array([tel.est[k] for k in kf])
+        tr = np.array([tel.truth[k] for k in kf])
+        truth, d0 = tr[:, :10], tr[:, 10:16]
+        if "fe_rmse" in metrics:
+            out["fe_rmse"] = {
+                n: _weighted_rms(kf, est[:, j] - truth[:, j]) for j, n in enumerate(FE_NAMES)
+            }
+        if "fe_rmse_lumped" in metrics:
+            lump = truth.copy()
+            lump[:, 0:3] += d0[:, 0:3]
+            lump[:, 3] += d0[:, 5]
+            out["fe_rmse_lumped"] = {
+                n: _weighted_rms(kf, est[:, j] - lump[:, j]) for j, n in enumerate(FE_NAMES)
+            }
+        out["samples"]["fe"] = int(kf.size)
+    return out
+
+
+def _read_events(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            out.append(json.loads(line))
+    return out
+
+
+def fly_live(
+    p: dict[str, Any],
+    seed: int,
+    *,
+    speed: str = DEFAULT_LIVE_SPEED,
+    timeout_s: float = DEFAULT_LIVE_TIMEOUT_S,
+    workdir: Path | None = None,
+) -> dict[str, Any]:
+    """Fly one run of a unit payload live and return its record (``mode: "live"``).
+
+    Starts ``python -m firmware_sim --scripted`` on the run's scenario variant without its
+    faults, with the run's controller and seed, on a free loopback port, after binding the
+    ground station there (so no telemetry is missed); injects each fault segment over the link
+    (QFTC_FAULT_INJECT, :data:`ground_station.demo.FAULT_LEAD_S` of simulation time before
+    its onset); scores from the telemetry (:func:`live_score`); stops the vehicle. Raises on
+    failure (a vehicle that does not start, a late or refused fault, no telemetry); every wait
+    is bounded by ``timeout_s``."""
+    from firmware_sim.scenario import parse_scenario
+    from ground_station.client import Vehicle
+    from ground_station.demo import FAULT_LEAD_S, ROOT
+    from link.transport import UdpTransport
+
+    sc = parse_scenario(p["doc"], p["source"])
+    vdoc = live_vehicle_doc(p["doc"], p["controller"])
+    parse_scenario(vdoc, p["source"])  # the vehicle's document is valid too
+    n_ticks = sc.n_steps
+    reqs = live_fault_requests(sc.faults)
+    own_tmp = workdir is None
+    wd = Path(tempfile.mkdtemp(prefix="quadftc-live-")) if workdir is None else Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
+    scen_file = wd / "scenario.toml"
+    scen_file.write_text(toml_dumps(vdoc), encoding="utf-8")
+    logdir = wd / "vehicle"
+    t = UdpTransport.open(("127.0.0.1", 0))
+    port = int(t.endpoint.local_address[1])
+    url = f"udp://127.0.0.1:{port}"
+    v = Vehicle(t, url)
+    tel = _LiveTelemetry()
+    removers = tel.attach(v)
+    cmd = [
+        sys.executable, "-m", "firmware_sim", "--scenario", str(scen_file), "--seed", str(seed),
+        "--speed", str(speed), "--scripted", "--duration", repr(sc.duration_s + LIVE_TAIL_S),
+        "--gcs-udp", f"127.0.0.1:{port}", "--bind-gcs", "0", "--no-api", "--log", str(logdir),
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    vout = open(wd / "vehicle.out", "w+", encoding="utf-8")  # closed below
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=vout, stderr=subprocess.STDOUT)
+    t_start = time.monotonic()
+    deadline = t_start + timeout_s
+    sent: list[tuple[str, str, float, float, int]] = []  # channel, kind, onset, sent at, seg id
+
+    def tail() -> str:
+        vout.flush()
+        vout.seek(0)
+        return vout.read()[-1500:]
+
+    try:
+        try:
+            v.wait_message("HEARTBEAT", timeout=min(60.0, timeout_s))
+        except TimeoutError:
+            raise RuntimeError(f"the vehicle did not start: {tail()}") from None
+        t_hb, wall_hb = v.sim_time, time.monotonic()
+        flat: list[tuple[float, str, str, dict]] = [r for seg in reqs for r in seg]
+        # each request goes when the clock nears the earliest onset still to come (file order),
+        # ahead by the demo's lead or LIVE_LEAD_WALL_S of wall time at the measured speed
+        first = [min(r[0] for r in flat[i:]) for i in range(len(flat))]
+        errors: list[BaseException] = []
+        stop = threading.Event()
+
+        def inject() -> None:
+            try:
+                for (onset, ch, kind, params), nearest in zip(flat, first, strict=True):
+                    while not stop.is_set():
+                        now = v.sim_time
+                        el = time.monotonic() - wall_hb
+                        rate = (now - t_hb) / el if el > 0.05 and now > t_hb else 0.0
+                        lead = max(FAULT_LEAD_S, rate * LIVE_LEAD_WALL_S)
+                        if not now < nearest - lead:  # also when NaN
+                            break
+                        time.sleep(0.002)
+                    if stop.is_set():
+                        return
+                    at = v.sim_time
+                    seg = v.inject_fault(ch, kind, **params)
+                    sent.append((ch, kind, onset, at, seg))
+            except BaseException as e:  # reported by the main thread
+                errors.append(e)
+
+        th = threading.Thread(target=inject, name="live-faults", daemon=True)
+        th.start()
+        try:
+            for name in LIVE_STREAM_PARAMS:
+                v.param_set(name, LIVE_RATE_HZ)
+            while proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+        finally:
+            stop.set()
+            th.join(10.0)
+        if errors:
+            raise errors[0]
+        if len(sent) != len(flat):
+            raise RuntimeError(f"{len(flat) - len(sent)} fault request(s) not sent in time")
+        try:
+            proc.wait(max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            raise TimeoutError(f"live run over {timeout_s:g} s") from None
+        time.sleep(0.05)  # the last datagrams
+    finally:
+        for r in removers:
+            r()
+        v.close()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+        vout.close()
+    events = _read_events(logdir / "events.jsonl")
+    applied = [e for e in events if e.get("event") == "fault_inject"]
+    if len(applied) != len(sent):
+        raise RuntimeError(f"{len(sent)} fault requests sent, {len(applied)} applied")
+    for (ch, kind, onset, at, _seg), e in zip(sent, applied, strict=True):
+        got = float(e["segment"]["start_s"])
+        if abs(got - onset) > LIVE_ONSET_TOL_S:
+            raise RuntimeError(
+                f"fault {ch} {kind} at {onset:g} s arrived late (sent at t = {at:.3f} s, applied "
+                f"from {got:.3f} s): live mode needs onsets later than the vehicle's start-up "
+                f"plus {FAULT_LEAD_S:g} s; try a lower --live-speed"
+            )
+    div = [e for e in events if e.get("event") == "failsafe" and e.get("kind") == "divergence"]
+    div_at = float(div[0]["t_sim"]) if div else None
+    n_score = n_ticks if div_at is None else min(n_ticks, round(div_at / sc.dt_s))
+    sc_out = live_score(tel, sc, n_score, p["metrics"])
+    stats = {k: v.stats[k] for k in ("rx_messages", "seq_lost")}
+    if own_tmp:
+        import shutil
+
+        shutil.rmtree(wd, ignore_errors=True)
+    return {
+        **sc_out,
+        "diverged_at_s": div_at if (div_at is not None and div_at <= sc.duration_s) else None,
+        "faults_sent": len(sent),
+        "link": stats,
+        "sim_s": sc.duration_s,
+    }
+
+
+def run_live_unit(
+    p: dict[str, Any],
+    speed: str = DEFAULT_LIVE_SPEED,
+    timeout_s: float = DEFAULT_LIVE_TIMEOUT_S,
+) -> list[dict[str, Any]]:
+    """Fly a unit's seeds live, one vehicle process at a time; records like :func:`run_unit`
+    plus ``mode: "live"``, ``samples`` (telemetry samples scored), ``faults_sent`` and ``link``
+    (messages received, sequence gaps). A run that fails becomes an ``error`` record."""
+    out = []
+    for s in p["seeds"]:
+        t0 = time.perf_counter()
+        r = _base_record(p, s)
+        r["mode"] = "live"
+        try:
+            res = fly_live(p, s, speed=speed, timeout_s=timeout_s)
+        except Exception as e:  # recorded, the campaign goes on
+            r.update(status="error", error=f"{type(e).__name__}: {e}", outcome="error")
+        else:
+            div = res["diverged_at_s"]
+            r.update(status="ok", error=None, diverged=div is not None, diverged_at_s=div)
+            if "rmse" in res:
+                rm = res["rmse"]
+                r["rmse"] = rm
+                r["pos_rmse"] = math.sqrt(rm["x"] ** 2 + rm["y"] ** 2 + rm["z"] ** 2)
+            for g in ("fe_rmse", "fe_rmse_lumped"):
+                if g in res:
+                    r[g] = res[g]
+            r["sim_s"] = div if div is not None else res["sim_s"]
+            r["samples"] = res["samples"]
+            r["faults_sent"] = res["faults_sent"]
+            r["link"] = res["link"]
+            r["outcome"], r["over"] = outcome(r, p["fail_above"])
+        r["wall_s"] = time.perf_counter() - t0
+        r["batch"] = 1
+        out.append(r)
+    return out
+
+
+class _LiveExecutor:
+    """Flies units live, one run at a time, in this process (each run is a vehicle process)."""
+
+    def __init__(self, speed: str, timeout_s: float) -> None:
+        self.slots = 1
+        self.speed = speed
+        self.timeout_s = timeout_s
+
+    def submit(self, payload: dict) -> Any:
+        return payload
+
+    def wait_any(self, pending: list) -> tuple[list, list]:
+        p = pending[0]
+        return [(p, run_live_unit(p, self.speed, self.timeout_s))], pending[1:]
+
+    def close(self, cancel: bool = False) -> None:
+        pass
 
 
 # ---- benchmark ----------------------------------------------------------------------------------
@@ -1547,7 +2027,24 @@ def configure_campaign_parser(p: argparse.ArgumentParser) -> None:
         "--retry-errors", action="store_true", help="with --resume: fly recorded errors again"
     )
     p.add_argument("--out", default=None, help="output folder (default campaign-results/<dir>)")
-    p.add_argument("--live", default=None, metavar="URL", help="fly against a live vehicle")
+    p.add_argument(
+        "--live",
+        default=None,
+        metavar="URL",
+        help="fly each run live over MAVLink: 'spawn' (or udp://127.0.0.1:0) starts a fresh "
+        "vehicle process per run on a free loopback port",
+    )
+    p.add_argument(
+        "--live-speed",
+        default=DEFAULT_LIVE_SPEED,
+        help=f"with --live: the vehicles' speed, a factor or max (default {DEFAULT_LIVE_SPEED})",
+    )
+    p.add_argument(
+        "--live-timeout",
+        type=float,
+        default=DEFAULT_LIVE_TIMEOUT_S,
+        help=f"with --live: bound on one run's wall time [s] (default {DEFAULT_LIVE_TIMEOUT_S:g})",
+    )
     p.add_argument("--batch-size", type=int, default=None, help="seeds per vectorised call")
     p.add_argument("--max-runs", type=int, default=None, help="stop after this many runs")
     p.add_argument("--no-report", action="store_true", help="do not write the report")
@@ -1557,11 +2054,9 @@ def configure_campaign_parser(p: argparse.ArgumentParser) -> None:
 
 def run_campaign_command(args: argparse.Namespace) -> int:
     """``quadftc campaign``: 0 every run recorded without error, 1 some runs raised (recorded),
-    2 bad input or live mode, 130 interrupted (finish with ``--resume``)."""
+    2 bad input (also ``--live`` with a running vehicle's URL), 130 interrupted (finish with
+    ``--resume``)."""
     err = sys.stderr
-    if args.live:
-        print(f"error: --live {args.live}: {LIVE_UNAVAILABLE}", file=err)
-        return EXIT_BAD_INPUT
     try:
         c = load_campaign(args.file)
         if args.batch_size is not None and not 1 <= args.batch_size <= MAX_BATCH:
@@ -1580,6 +2075,9 @@ def run_campaign_command(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             report=not args.no_report,
             report_worst=args.worst,
+            live=args.live,
+            live_speed=getattr(args, "live_speed", DEFAULT_LIVE_SPEED),
+            live_timeout_s=getattr(args, "live_timeout", DEFAULT_LIVE_TIMEOUT_S),
         )
     except ConfigError as e:
         print(f"error: {e}", file=err)

@@ -404,7 +404,7 @@ def test_live_mode_is_refused(tmp_path, capsys):
     a = _args(C.configure_campaign_parser, [str(camp), "--live", "udp://127.0.0.1:14550"])
     assert C.run_campaign_command(a) == 2
     err = capsys.readouterr().err
-    assert "live mode needs the ground station (issue 6)" in err
+    assert "--live spawn" in err
     assert not (tmp_path / "campaign-results").exists()
 
 
