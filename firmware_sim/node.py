@@ -377,6 +377,23 @@ class MavNode:
                 self._send(lk, out)
         veh.fault_status_changed = False
 
+    def emit_paused(self) -> None:
+        """While the vehicle holds at tick 0 (``--start-paused``): a HEARTBEAT a second and the
+        queued STATUSTEXTs, by wall time, since no tick advances the stream schedule."""
+        veh = self.veh
+        texts = []
+        while veh.events:
+            sev, txt = veh.events.popleft()
+            texts.extend(self._statustext(sev, txt))
+        now = time.monotonic()
+        due = now - getattr(self, "_paused_hb", 0.0) >= 1.0
+        if due:
+            self._paused_hb = now
+        for lk in self.links:
+            out = list(texts) + ([self._heartbeat()] if due else [])
+            if out:
+                self._send(lk, out)
+
     def _statustext(self, sev: int, text: str) -> list[Any]:
         b = text.encode("ascii", errors="replace")
         if len(b) <= 50:
@@ -754,6 +771,9 @@ class MavNode:
             r, txt = veh.set_mode(mode)
             return r, txt, []
         if cmd == CMD_MISSION_START:
+            if veh.paused:  # --start-paused: the scripted flight begins at tick 0 now
+                veh.paused = False
+                return V.RESULT_ACCEPTED, "Scripted flight started", []
             r, txt = veh.set_mode(V.MODE_MISSION)
             return r, txt, []
         if cmd == CMD_SET_MESSAGE_INTERVAL:

@@ -426,6 +426,9 @@ class VehicleConfig:
     home: tuple[float, float, float] = DEFAULT_HOME
     #: fly the scenario's own reference from t = 0, armed, exactly as batch mode does (no ground)
     scripted: bool = False
+    #: scripted mode only: hold at tick 0 (heartbeats continue) until MAV_CMD_MISSION_START, so a
+    #: ground station can inject a whole fault schedule, onsets at t = 0 included, before it flies
+    start_paused: bool = False
     #: stop after this much simulation time [s] (None: run until stopped)
     max_sim_s: float | None = None
     #: SCHED_FIFO priority for the loop's thread (0: the normal scheduler); needs root/CAP_SYS_NICE
@@ -697,6 +700,10 @@ class Vehicle:
         self.last_row = np.full(K.LOG_WIDTH, np.nan)
         self.last_wall_unix = time.time()
         self.scripted = cfg.scripted
+        if cfg.start_paused and not cfg.scripted:
+            raise ValueError("--start-paused: needs --scripted (only a scripted flight can wait)")
+        #: holding at tick 0 until MAV_CMD_MISSION_START (``--start-paused``)
+        self.paused = cfg.start_paused
         self.mission = Mission()
         self.mission_current = 0
         self.failsafe: str | None = None
@@ -1269,6 +1276,10 @@ class Vehicle:
             self._set_rt_priority(self.cfg.rt_priority)
         gc.collect()
         gc.freeze()  # start-up objects leave the collector's generations: shorter GC pauses
+        if self.paused:
+            self._hold_paused()
+            if self.stop_event.is_set():
+                return
         # the first tick outside the pacing: it may compile the kernels (seconds), which must
         # not count as lateness nor be caught up afterwards
         with self.lock:
@@ -1308,6 +1319,26 @@ class Vehicle:
                     next_summary += STATUS_SUMMARY_S
             if k_end is not None and self.sim.k >= k_end:
                 break
+
+    def _hold_paused(self) -> None:
+        """``--start-paused``: serve the link without stepping until MAV_CMD_MISSION_START.
+
+        The kernels are loaded first by a throwaway two-tick simulation of the same scenario,
+        so that the held vehicle's own tick 0 is still tick 0 when the flight starts (a fault
+        due at t = 0 then acts at t = 0, as in batch mode).
+        """
+        from firmware_sim.sim import Simulation
+
+        Simulation(self.sim.scenario, log_capacity=4, unbounded=True).advance(2)
+        self.say(SEV_INFO, "Paused at t = 0: waiting for MISSION_START")
+        node = self.node
+        while self.paused and not self.stop_event.is_set():
+            with self.lock:
+                if node is not None:
+                    node.poll()
+                    node.emit_paused()
+            time.sleep(0.005)
+        self.event("start_flight", k=self.sim.k)
 
     def _set_rt_priority(self, prio: int) -> None:
         """Switch the calling thread to SCHED_FIFO (Linux); warn and go on if not allowed."""
@@ -1383,6 +1414,12 @@ def configure_parser(p: Any) -> None:
         action="store_true",
         help="fly the scenario's own reference from t = 0, armed (as batch mode)",
     )
+    p.add_argument(
+        "--start-paused",
+        action="store_true",
+        help="with --scripted: hold at t = 0 until MAV_CMD_MISSION_START (300), e.g. to inject "
+        "faults due at t = 0 first",
+    )
     p.add_argument("--duration", type=float, default=None, help="stop after this sim time [s]")
     p.add_argument(
         "--zenoh",
@@ -1441,6 +1478,7 @@ def config_from_args(args: Any) -> VehicleConfig:
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
         home=home,
         scripted=args.scripted,
+        start_paused=bool(getattr(args, "start_paused", False)),
         max_sim_s=args.duration,
         rt_priority=args.rt_priority,
         zenoh_listen=tuple(getattr(args, "zenoh", None) or ()),

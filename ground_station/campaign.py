@@ -39,7 +39,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -121,12 +120,13 @@ DEFAULT_LIVE_TIMEOUT_S = 300.0
 LIVE_TAIL_S = 0.2
 #: telemetry rate asked of the vehicle for the streams the score uses [Hz of simulation time]
 LIVE_RATE_HZ = 50.0
-#: streams whose rate is raised to :data:`LIVE_RATE_HZ` (the controller state is 10 Hz by default)
-LIVE_STREAM_PARAMS = ("QFTC_SR_CTRL",)
+#: stream rates raised for scoring [Hz]: the controller state (10 Hz by default) to 50 Hz. The
+#: fault estimate and truth stay at 50 Hz: at 500 Hz, at several times real speed, the client's
+#: receiver falls behind and drops samples, which costs more than the finer sampling gains
+LIVE_STREAM_RATES = {"QFTC_SR_CTRL": LIVE_RATE_HZ}
 #: an injected segment whose onset the vehicle moved by more than this was late [s]
 LIVE_ONSET_TOL_S = 0.5e-3
-#: fault requests go at least this much wall time ahead of their onset [s]
-LIVE_LEAD_WALL_S = 0.5
+CMD_MISSION_START = 300  # MAV_CMD_MISSION_START: a --start-paused vehicle begins its flight
 LIVE_NO_RESET = (
     "flying a campaign against an already-running vehicle is not supported: the vehicle cannot "
     "be reset between runs (state, seed, controller and clock carry over); use --live spawn, "
@@ -1739,16 +1739,17 @@ def fly_live(
 ) -> dict[str, Any]:
     """Fly one run of a unit payload live and return its record (``mode: "live"``).
 
-    Starts ``python -m firmware_sim --scripted`` on the run's scenario variant without its
-    faults, with the run's controller and seed, on a free loopback port, after binding the
-    ground station there (so no telemetry is missed); injects each fault segment over the link
-    (QFTC_FAULT_INJECT, :data:`ground_station.demo.FAULT_LEAD_S` of simulation time before
-    its onset); scores from the telemetry (:func:`live_score`); stops the vehicle. Raises on
-    failure (a vehicle that does not start, a late or refused fault, no telemetry); every wait
-    is bounded by ``timeout_s``."""
+    Starts ``python -m firmware_sim --scripted --start-paused`` on the run's scenario variant
+    without its faults, with the run's controller and seed, on a free loopback port, after
+    binding the ground station there (so no telemetry is missed). While the vehicle holds at
+    t = 0 it injects every fault segment over the link (QFTC_FAULT_INJECT, in file order, so
+    faults due at t = 0 act at t = 0), then starts the flight with MAV_CMD_MISSION_START;
+    scores from the telemetry (:func:`live_score`); stops the vehicle. Raises on failure (a
+    vehicle that does not start, a refused or misplaced fault, no telemetry); every wait is
+    bounded by ``timeout_s``."""
     from firmware_sim.scenario import parse_scenario
     from ground_station.client import Vehicle
-    from ground_station.demo import FAULT_LEAD_S, ROOT
+    from ground_station.demo import ROOT
     from link.transport import UdpTransport
 
     sc = parse_scenario(p["doc"], p["source"])
@@ -1770,7 +1771,8 @@ def fly_live(
     removers = tel.attach(v)
     cmd = [
         sys.executable, "-m", "firmware_sim", "--scenario", str(scen_file), "--seed", str(seed),
-        "--speed", str(speed), "--scripted", "--duration", repr(sc.duration_s + LIVE_TAIL_S),
+        "--speed", str(speed), "--scripted", "--start-paused",
+        "--duration", repr(sc.duration_s + LIVE_TAIL_S),
         "--gcs-udp", f"127.0.0.1:{port}", "--bind-gcs", "0", "--no-api", "--log", str(logdir),
     ]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -1791,45 +1793,17 @@ def fly_live(
             v.wait_message("HEARTBEAT", timeout=min(60.0, timeout_s))
         except TimeoutError:
             raise RuntimeError(f"the vehicle did not start: {tail()}") from None
-        t_hb, wall_hb = v.sim_time, time.monotonic()
+        # the vehicle holds at t = 0 (--start-paused): the whole schedule goes first, in file
+        # order (a segment's index seeds its noise), then MISSION_START starts the flight
         flat: list[tuple[float, str, str, dict]] = [r for seg in reqs for r in seg]
-        # each request goes when the clock nears the earliest onset still to come (file order),
-        # ahead by the demo's lead or LIVE_LEAD_WALL_S of wall time at the measured speed
-        first = [min(r[0] for r in flat[i:]) for i in range(len(flat))]
-        errors: list[BaseException] = []
-        stop = threading.Event()
-
-        def inject() -> None:
-            try:
-                for (onset, ch, kind, params), nearest in zip(flat, first, strict=True):
-                    while not stop.is_set():
-                        now = v.sim_time
-                        el = time.monotonic() - wall_hb
-                        rate = (now - t_hb) / el if el > 0.05 and now > t_hb else 0.0
-                        lead = max(FAULT_LEAD_S, rate * LIVE_LEAD_WALL_S)
-                        if not now < nearest - lead:  # also when NaN
-                            break
-                        time.sleep(0.002)
-                    if stop.is_set():
-                        return
-                    at = v.sim_time
-                    seg = v.inject_fault(ch, kind, **params)
-                    sent.append((ch, kind, onset, at, seg))
-            except BaseException as e:  # reported by the main thread
-                errors.append(e)
-
-        th = threading.Thread(target=inject, name="live-faults", daemon=True)
-        th.start()
-        try:
-            for name in LIVE_STREAM_PARAMS:
-                v.param_set(name, LIVE_RATE_HZ)
-            while proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.01)
-        finally:
-            stop.set()
-            th.join(10.0)
-        if errors:
-            raise errors[0]
+        for name, hz in LIVE_STREAM_RATES.items():
+            v.param_set(name, hz)
+        for onset, ch, kind, params in flat:
+            seg = v.inject_fault(ch, kind, **params)
+            sent.append((ch, kind, onset, 0.0, seg))
+        v.command(CMD_MISSION_START, name="MISSION_START")
+        while proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
         if len(sent) != len(flat):
             raise RuntimeError(f"{len(flat) - len(sent)} fault request(s) not sent in time")
         try:
@@ -1857,9 +1831,8 @@ def fly_live(
         got = float(e["segment"]["start_s"])
         if abs(got - onset) > LIVE_ONSET_TOL_S:
             raise RuntimeError(
-                f"fault {ch} {kind} at {onset:g} s arrived late (sent at t = {at:.3f} s, applied "
-                f"from {got:.3f} s): live mode needs onsets later than the vehicle's start-up "
-                f"plus {FAULT_LEAD_S:g} s; try a lower --live-speed"
+                f"fault {ch} {kind} at {onset:g} s was applied from {got:.3f} s (sent at "
+                f"t = {at:.3f} s): the vehicle moved its onset"
             )
     div = [e for e in events if e.get("event") == "failsafe" and e.get("kind") == "divergence"]
     div_at = float(div[0]["t_sim"]) if div else None

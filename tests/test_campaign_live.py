@@ -34,6 +34,10 @@ faults = [
   { channel = "fa1", type = "bias", value = 2.0, start_s = 2.0, end_s = 5.0 },
   { channel = "fa4", type = "noise", mean = 0.02, std = 0.02, hold_s = 0.05, start_s = 2.5 },
   { channel = "fs4", type = "drift", rate = 0.05, start_s = 3.0 },
+  # due at t = 0, as the paper's noise is: the vehicle holds at t = 0 until all are injected.
+  # (No sensor-fault *step* at t = 0 here: its estimation error is a ~20 ms spike that 50 Hz
+  # telemetry cannot score to 5 %; docs/campaigns.md, "what agree means".)
+  { channel = "fa1", type = "noise", mean = 0.05, std = 0.05, hold_s = 0.05, start_s = 0.0 },
 ]
 """
 REL = 0.05
@@ -87,7 +91,8 @@ def test_live_and_batch_agree(tmp_path):
     worst: dict[str, float] = {}
     for lv in lines:
         assert lv["status"] == "ok", lv["error"]
-        assert lv["mode"] == "live" and lv["faults_sent"] == 3
+        assert lv["mode"] == "live" and lv["faults_sent"] == 4  # the four segments above
+        # 8 s of 50 Hz telemetry
         assert lv["samples"]["rmse"] == 400 and lv["samples"]["fe"] == 400
         assert lv["link"]["seq_lost"] == 0
         b = batch[lv["seed"]]
