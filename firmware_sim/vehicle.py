@@ -1459,6 +1459,8 @@ def configure_parser(p: Any) -> None:
 
 def config_from_args(args: Any) -> VehicleConfig:
     """A :class:`VehicleConfig` from parsed arguments (raises ValueError / ConfigError)."""
+    if getattr(args, "start_paused", False) and not args.scripted:
+        raise ValueError("--start-paused: needs --scripted (only a scripted flight can wait)")
     home = DEFAULT_HOME
     if args.home:
         parts = [float(v) for v in str(args.home).split(",")]

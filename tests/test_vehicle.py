@@ -684,3 +684,14 @@ def test_cli_parser_wiring():
     cfg = config_from_args(a)
     assert cfg.speed == 0.0 and cfg.bind_gcs == ("127.0.0.1", 0) and cfg.home == (1.0, 2.0, 3.0)
     assert cfg.gcs_udp == ("127.0.0.1", 14550) and cfg.bind_api == ("127.0.0.1", 14580)
+
+
+def test_start_paused_needs_scripted():
+    r = subprocess.run(
+        [sys.executable, "-m", "firmware_sim", "--start-paused", "--no-api", "--bind-gcs", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2
+    assert "--start-paused: needs --scripted" in r.stderr
