@@ -35,7 +35,6 @@ import json
 import math
 import multiprocessing
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -1749,7 +1748,7 @@ def fly_live(
     bounded by ``timeout_s``."""
     from firmware_sim.scenario import parse_scenario
     from ground_station.client import Vehicle
-    from ground_station.demo import ROOT
+    from ground_station.demo import ROOT, stop_vehicle
     from link.transport import UdpTransport
 
     sc = parse_scenario(p["doc"], p["source"])
@@ -1815,13 +1814,7 @@ def fly_live(
         for r in removers:
             r()
         v.close()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        stop_vehicle(proc)
         vout.close()
     events = _read_events(logdir / "events.jsonl")
     applied = [e for e in events if e.get("event") == "fault_inject"]

@@ -201,6 +201,18 @@ def configure_demo_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=60.0, help="vehicle start-up timeout [s]")
 
 
+def stop_vehicle(proc: subprocess.Popen) -> None:
+    """Stop a vehicle subprocess: SIGTERM (it flushes its logs and exits within a second), then
+    SIGKILL if it has not exited after 15 s. Bounded: never waits more than 20 s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
 def run_demo(args: argparse.Namespace) -> int:
     """Run the demo (see the module docstring). Returns the exit code (0 success, 2 bad input,
     3 the vehicle did not start or answer, 1 a failure during the flight)."""
@@ -306,13 +318,7 @@ def run_demo(args: argparse.Namespace) -> int:
     finally:
         if v is not None:
             v.close()
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        stop_vehicle(proc)
         vout.close()
     # ---- report
     from firmware_sim.vehicle import read_state_log
