@@ -27,7 +27,7 @@ from numba import njit, prange
 
 from firmware_sim.fcs.control import N_CTRL_OUT, controller_step
 from firmware_sim.fcs.observer_hook import N_EST, observer_step
-from firmware_sim.model.airframe import mix_saturate
+from firmware_sim.model.airframe import P_B1, P_M, mix_saturate
 from firmware_sim.model.dynamics import rk4_step
 from firmware_sim.model.faults import eval_faults
 from firmware_sim.model.sensors import measure
@@ -134,6 +134,7 @@ def _run_chunk_impl(
         omega = np.zeros(4)
         acc = np.zeros(6)
         fa_last = np.zeros(4)
+        fa_eq = np.zeros(4)
         mixw = np.zeros(4)
         rk = np.zeros((5, 12))
         wtmp = np.zeros(max(wAd.shape[0], 1))
@@ -227,8 +228,14 @@ def _run_chunk_impl(
             m[M_TRACK + 3] += (xi[6] - rref[0]) ** 2
             m[M_TRACK + 4] += (xi[8] - rref[1]) ** 2
             m[M_TRACK + 5] += (xi[10] - rref[2]) ** 2
+            # actuator faults as the acceleration they cause: an input-unit fault f on U2..U4
+            # gives b f, on U1 cos(phi) cos(theta) f / m (the rows of eq. 15)
+            tilt = math.cos(xi[0]) * math.cos(xi[2]) / pt_i[P_M]
             for j in range(4):
-                fj = fa_acc[j] + fa_inp[j]
+                gain = pt_i[P_B1 + j] if j < 3 else tilt
+                fa_eq[j] = fa_acc[j] + gain * fa_inp[j]
+            for j in range(4):
+                fj = fa_eq[j]
                 m[M_FE + j] += (e_i[12 + j] - fj) ** 2
                 dj = d0[j] if j < 3 else d0[5]
                 m[M_FE_LUMPED + j] += (e_i[12 + j] - fj - dj) ** 2
@@ -274,7 +281,7 @@ def _run_chunk_impl(
                         xi[j] = 0.0
             for j in range(4):
                 up_i[j] = U_sat[j]
-                fa_last[j] = fa_acc[j] + fa_inp[j]
+                fa_last[j] = fa_eq[j]
             om_prev[i] = om_bar
             # divergence
             bad = False

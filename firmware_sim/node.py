@@ -54,6 +54,8 @@ CAPABILITIES = (
 # MAV_CMD
 CMD_NAV_WAYPOINT, CMD_NAV_RTL, CMD_NAV_LAND, CMD_NAV_TAKEOFF = 16, 20, 21, 22
 CMD_DO_SET_MODE, CMD_MISSION_START, CMD_ARM = 176, 300, 400
+#: a repeated command or fault request within this many seconds is a retransmission [s]
+RETX_WINDOW_S = 10.0
 CMD_INJECT_FAILURE, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 420, 511, 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 FORCE_DISARM_MAGIC = 21196
@@ -711,13 +713,14 @@ class MavNode:
         now = time.perf_counter()
         last = lk.last_cmd.get(src)
         # Retransmissions (MAVLink command protocol): a COMMAND_LONG with confirmation > 0
-        # repeats the sender's last command, however long ago; confirmation 0 is a new command,
-        # even if identical. COMMAND_INT has no confirmation field: an identical one within a
-        # second counts as a retransmission. Either is acknowledged again with the first
-        # answer and never applied twice.
+        # repeats the sender's last command if that came within RETX_WINDOW_S (a client's
+        # retries span its timeout; an old command is not a retry of a new one); confirmation 0
+        # is a new command, even if identical. COMMAND_INT has no confirmation field: an
+        # identical one within a second counts as a retransmission. Either is acknowledged
+        # again with the first answer and never applied twice.
         if last is not None and last[0] == key:
             if m.get_type() == "COMMAND_LONG":
-                retransmission = int(m.confirmation) > 0
+                retransmission = int(m.confirmation) > 0 and now - last[1] < RETX_WINDOW_S
             else:
                 retransmission = now - last[1] < 1.0
             if retransmission:
@@ -852,8 +855,9 @@ class MavNode:
                     if c[1] == "a"
                     else {"type": "stuck", "value": 0.0}
                 )
-            elif ftype == FAIL_STUCK:
-                d["type"] = "stuck_hold"
+            elif ftype == FAIL_STUCK:  # a motor sticks at its thrust: an input-unit fault
+                d.update({"type": "stuck_hold", "units": "input"} if c[1] == "a" else
+                         {"type": "stuck_hold"})  # fmt: skip
             elif ftype == FAIL_GARBAGE:
                 std, hold = GARBAGE_NOISE[unit]
                 d.update({"type": "noise", "mean": 0.0, "std": std, "hold_s": hold})
@@ -881,19 +885,20 @@ class MavNode:
     def _qftc_inject(self, lk: Link, m: Any) -> None:
         veh = self.veh
         content = (m.get_srcSystem(), m.request_id, bytes(m.get_payload()))
-        if content in self._fault_acks:
-            self.reply(lk, self._fault_acks[content])
+        cached = self._cached_ack(content)
+        if cached is not None:
+            self.reply(lk, cached)
             return
         if m.channel >= len(CHANNELS):
             ack = self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, f"bad channel {m.channel}")
-            self._fault_acks[content] = ack
+            self._remember_ack(content, ack)
             return
         kind = QFTC_KINDS.get(m.fault_type)
         if kind is None:
             ack = self._qftc_ack(
                 lk, m.request_id, QFTC_REJECTED, 0, f"bad fault_type {m.fault_type}"
             )
-            self._fault_acks[content] = ack
+            self._remember_ack(content, ack)
             return
         ch = CHANNELS[m.channel]
         start = veh.t if math.isnan(m.start_s) else float(m.start_s)
@@ -922,18 +927,29 @@ class MavNode:
             ack = self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, reason)
         else:
             ack = self._qftc_ack(lk, m.request_id, QFTC_ACCEPTED, idx, seg.describe())
-        self._fault_acks[content] = ack
-        if len(self._fault_acks) > 1000:
-            self._fault_acks.pop(next(iter(self._fault_acks)))
+        self._remember_ack(content, ack)
 
     def _qftc_clear(self, lk: Link, m: Any) -> None:
         # a retransmitted clear (same sender, request id and content) is acknowledged again
         # with the first answer, not run a second time
         content = ("clear", m.get_srcSystem(), m.request_id, bytes(m.get_payload()))
-        if content in self._fault_acks:
-            self.reply(lk, self._fault_acks[content])
+        cached = self._cached_ack(content)
+        if cached is not None:
+            self.reply(lk, cached)
             return
-        self._fault_acks[content] = self._qftc_clear_once(lk, m)
+        self._remember_ack(content, self._qftc_clear_once(lk, m))
+
+    def _cached_ack(self, content: tuple) -> Any:
+        """The ack of a fault request with this content if it came within RETX_WINDOW_S (a
+        retransmission), else None: the same bytes later are a new request (a re-run script
+        restarts its request ids)."""
+        hit = self._fault_acks.get(content)
+        if hit is None or time.monotonic() - hit[1] > RETX_WINDOW_S:
+            return None
+        return hit[0]
+
+    def _remember_ack(self, content: tuple, ack: Any) -> None:
+        self._fault_acks[content] = (ack, time.monotonic())
         if len(self._fault_acks) > 1000:
             self._fault_acks.pop(next(iter(self._fault_acks)))
 

@@ -386,15 +386,16 @@ class Simulation:
 
     def clear_faults(self, channel: str | None = None) -> int:
         """End every active or future segment (of one channel, or all) at the current tick;
-        returns how many were ended."""
+        returns how many were ended (on the vehicle that had the most)."""
         n = 0
         for f in self.faults:
-            n = 0
+            nv = 0
             for i, seg in enumerate(f.segments):
                 if channel is None or seg.channel == channel:
                     if f.table[i, C_KOFF] > self.k:
                         f.end(i, self.k)
-                        n += 1
+                        nv += 1
+            n = max(n, nv)  # per vehicle; the largest when injections targeted some vehicles
         self._regrow_fault_tables()
         return n
 

@@ -40,6 +40,7 @@ import contextlib
 import logging
 import math
 import queue
+import secrets
 import select
 import struct
 import threading
@@ -508,7 +509,9 @@ class Vehicle:
         self._cmd_locks: dict[int, threading.Lock] = collections.defaultdict(threading.Lock)
         self._pending_cmd: dict[int, _Subscription] = {}
         self._stale_acks: dict[int, list[float]] = {}  # cmd -> [budget, expiry]
-        self._request_id = 0
+        # a random start: a re-run script must not repeat the last run's request ids, which the
+        # vehicle would take for retransmissions
+        self._request_id = secrets.randbelow(65535)
         self._fault_lock = threading.Lock()
         self._param_lock = threading.Lock()
         self._mission_lock = threading.Lock()

@@ -231,3 +231,37 @@ def test_divergence_is_reported_in_json_not_nan(tmp_path):
     assert d["diverged"] is True and 0.5 < d["diverged_at_s"] < 5.0
     assert all(math.isfinite(v) for v in d["rmse"].values())
     assert "NaN" not in r.stdout
+
+
+def test_input_unit_faults_are_compensated_with_perfect_estimates(tmp_path):
+    # the oracle hands the controller input-unit faults as the acceleration they cause (b f on
+    # U2..U4, cos(phi) cos(theta) f / m on U1), so a fault in input units is flown exactly like
+    # the same fault written in acceleration units, and the FE metric compares like with like
+    def fly(units, fa1, fa4):
+        extra = textwrap.dedent(f"""
+        [[faults]]
+        channel = "fa1"
+        type = "bias"
+        value = {fa1!r}
+        units = "{units}"
+        [[faults]]
+        channel = "fa4"
+        type = "bias"
+        value = {fa4!r}
+        units = "{units}"
+        """)
+        hover = 'type = "hover"\nposition = [0.0, 0.0, 1.0]'
+        res = Simulation(scenario(tmp_path, 10.0, hover, obs="oracle", extra=extra)).run()
+        x = res.field("x")[0]
+        return np.linalg.norm(x[:, [6, 8, 10]] - [0.0, 0.0, 1.0], axis=1), res.fe_rmse()
+
+    b1 = AF.d / AF.I_x
+    e_in, fe_in = fly("input", 0.02, -0.5)
+    e_acc, fe_acc = fly("acceleration", 0.02 * b1, -0.5 / AF.m)
+    assert e_in.max() < 2e-4  # the oracle's one-tick delay at onset, nothing more
+    # not bit-equal: the U1 fault acts through cos(phi) cos(theta), which the constant
+    # acceleration version lacks; at these tilts (milliradians) they agree within 1 % of the
+    # peak error
+    np.testing.assert_allclose(e_in, e_acc, rtol=0, atol=1e-2 * e_acc.max())
+    for ch in ("fa1", "fa4"):
+        assert fe_in[ch] == pytest.approx(fe_acc[ch], rel=1e-2)

@@ -81,9 +81,15 @@ def test_live_and_batch_agree(tmp_path):
     assert rb.complete and rb.errors == 0
     # live, interrupted after one run by the budget, then resumed: no run flown twice
     out = tmp_path / "live"
-    r1 = C.run_campaign(camp, out, live="spawn", max_runs=1, progress=False, report=False)
+    # a moderate fixed speed rather than max: on a loaded machine (CI runs other tests before)
+    # the client must keep up with every telemetry sample the scoring counts
+    r1 = C.run_campaign(
+        camp, out, live="spawn", live_speed="2", max_runs=1, progress=False, report=False
+    )
     assert r1.ran == 1 and not r1.complete
-    r2 = C.run_campaign(camp, out, live="spawn", resume=True, progress=False, report=False)
+    r2 = C.run_campaign(
+        camp, out, live="spawn", live_speed="2", resume=True, progress=False, report=False
+    )
     assert r2.skipped == 1 and r2.ran == 1 and r2.complete, r2
     lines = [json.loads(x) for x in (out / C.RESULTS_FILE).read_text().splitlines()]
     assert len(lines) == 2

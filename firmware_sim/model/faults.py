@@ -29,6 +29,7 @@ seed, so a segment's samples depend only on (seed, segment index), never on chun
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -254,7 +255,13 @@ def check_overlaps(segments: list[FaultSegment], source: str) -> None:
     for i, a in enumerate(segments):
         if a.is_actuator and a.kind in REPLACING:
             for j, b in enumerate(segments):
-                if b.channel == a.channel and b.units != a.units and b.kind in REPLACING:
+                if (
+                    b.channel == a.channel
+                    and b.units != a.units
+                    and b.kind in REPLACING
+                    and a.start_s < b.end_s
+                    and b.start_s < a.end_s
+                ):
                     raise ConfigError(
                         source,
                         f"faults[{j}].units",
@@ -340,9 +347,12 @@ class FaultSchedule:
         return i
 
     def end(self, i: int, k: int) -> None:
-        """End segment i at tick k (exclusive), if it would otherwise last longer."""
+        """End segment i at tick k (exclusive), if it would otherwise last longer. The segment's
+        ``end_s`` follows, so overlap checks of later injections see its real end."""
         if self.table[i, C_KOFF] > k:
-            self.table[i, C_KOFF] = max(k, self.table[i, C_KON])
+            k_off = max(k, self.table[i, C_KON])
+            self.table[i, C_KOFF] = k_off
+            self.segments[i] = dataclasses.replace(self.segments[i], end_s=k_off * self.dt)
 
     def active(self, k: int) -> list[int]:
         """Indices of the segments active at tick k."""
