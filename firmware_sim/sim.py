@@ -159,6 +159,11 @@ class Simulation:
         self.dt = sc.dt_s
         self.k = 0
         self.unbounded = unbounded
+        if unbounded and log_every > 0 and log_capacity is None:
+            raise ValueError(
+                "unbounded=True needs a rolling log: pass log_capacity= (rows kept between "
+                "take_log() calls) or log_every=0 (metrics only)"
+            )
         self.n_steps = UNBOUNDED_STEPS if unbounded else sc.n_steps
         self.input_fn = input_fn
         self.parallel = (N >= PARALLEL_MIN_N) if parallel is None else parallel

@@ -104,3 +104,9 @@ def test_rolling_log_is_never_overrun_without_ref_rows():
         s.advance(1)
     s.take_log()
     s.advance(100)
+
+
+def test_unbounded_run_without_a_rolling_log_is_a_clear_error():
+    with pytest.raises(ValueError, match="unbounded=True needs a rolling log"):
+        Simulation(sc(), unbounded=True)
+    Simulation(sc(), unbounded=True, log_every=0).advance(5)
