@@ -1076,7 +1076,7 @@ class MavNode:
                     return  # a duplicate
                 self._request_item(up)
                 return
-            if t == "MISSION_ITEM" and m.frame in (0, 3):  # float lat/lon in degrees
+            if t == "MISSION_ITEM":  # float coordinates: as MISSION_ITEM_INT encodes them
                 m = _ItemInt(m)
             up.items.append(m)
             up.next_seq += 1
@@ -1211,13 +1211,20 @@ class MavNode:
         veh.event("setup_signing", enabled=key is not None)
 
 
+#: MAV_FRAMEs whose x, y are latitude and longitude (the rest carry local metres)
+_GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}
+
+
 class _ItemInt:
-    """A float MISSION_ITEM viewed as a MISSION_ITEM_INT (degrees -> 1e-7 degrees)."""
+    """A float MISSION_ITEM viewed as a MISSION_ITEM_INT: latitude and longitude in degrees
+    become 1e-7 degrees (frames 0 and 3 map to their _INT variants 5 and 6); local positions
+    in metres become 1e-4 m, as MISSION_ITEM_INT encodes them."""
 
     def __init__(self, m: Any) -> None:
         self.__dict__.update({k: getattr(m, k) for k in m.get_fieldnames()})
         self.frame = {0: 5, 3: 6}.get(m.frame, m.frame)
-        self.x, self.y = round(m.x * 1e7), round(m.y * 1e7)
+        scale = 1e7 if m.frame in _GLOBAL_FRAMES else 1e4
+        self.x, self.y = round(m.x * scale), round(m.y * scale)
         self.seq = m.seq
 
 

@@ -695,3 +695,15 @@ def test_start_paused_needs_scripted():
     )
     assert r.returncode == 2
     assert "--start-paused: needs --scripted" in r.stderr
+
+
+def test_legacy_float_mission_items_convert_in_every_frame():
+    from firmware_sim.node import _ItemInt
+    from link.mavlink import make
+
+    glob = make("MISSION_ITEM", defaults=True, frame=3, x=47.397742, y=8.545594, z=10.0, seq=0)
+    g = _ItemInt(glob)
+    assert (g.frame, g.x, g.y) == (6, 473977420, 85455940)
+    local = make("MISSION_ITEM", defaults=True, frame=1, x=10.0, y=-2.5, z=-3.0, seq=1)
+    loc = _ItemInt(local)
+    assert (loc.frame, loc.x, loc.y) == (1, 100000, -25000)  # 1e-4 m, as MISSION_ITEM_INT
