@@ -8,8 +8,10 @@ Vehicles and ground stations then connect to it as clients (or peers)::
     quadftc gcs status --url 'zenoh://tcp/127.0.0.1:7447/1?mode=client'
 
 TLS, user/password authentication and access control are plain Zenoh config; see
-docs/zenoh.md. :func:`readonly_acl` builds the access-control block for ground stations that
-may watch (subscribe to ``down`` and to liveliness) but not command (no put on ``up``).
+docs/zenoh.md ("Secure setup", run as written by tests/test_link_zenoh_security.py).
+:func:`readonly_acl` builds the access-control block for ground stations that may watch
+(subscribe to ``down`` and to liveliness) but publish nothing: no command or fault injection
+on ``up``, no forged telemetry on ``down``, no liveliness token.
 """
 
 from __future__ import annotations
@@ -46,24 +48,35 @@ def readonly_acl(
     readonly_users: list[str], *, prefix: str = DEFAULT_PREFIX, default: str = "allow"
 ) -> dict[str, Any]:
     """An ``access_control`` block: the users in ``readonly_users`` may subscribe to anything
-    (``down``, liveliness) but their puts/deletes on ``<prefix>/*/mavlink/up`` and
-    ``<prefix>/*/cmd/**`` and their queries on ``cmd`` are denied at the router; everyone else
-    gets ``default``. Matching users needs ``transport/auth/usrpwd`` on the router."""
-    cmd_keys = [f"{prefix}/*/mavlink/up", f"{prefix}/*/cmd/**"]
+    under ``<prefix>/`` (``down``, liveliness) but everything they would *publish* there is
+    denied at the router, on ingress: puts and deletes (commands and fault injections on
+    ``<prefix>/*/mavlink/up``, forged telemetry on ``.../down``), queries and replies,
+    queryables and liveliness tokens (a forged ``<prefix>/<vehicle>/alive``). Everyone else
+    gets ``default``. Matching users needs ``transport/auth/usrpwd`` on the router.
+
+    Denied messages are dropped silently: the read-only client's own ``stats["sent"]`` still
+    counts them, and nothing is sent back to it."""
     return {
         "enabled": True,
         "default_permission": default,
         "rules": [
             {
-                "id": "no-commands",
+                "id": "read-only",
                 "permission": "deny",
                 "flows": ["ingress"],
-                "messages": ["put", "delete", "query"],
-                "key_exprs": cmd_keys,
+                "messages": [
+                    "put",
+                    "delete",
+                    "query",
+                    "reply",
+                    "declare_queryable",
+                    "liveliness_token",
+                ],
+                "key_exprs": [f"{prefix}/**"],
             }
         ],
         "subjects": [{"id": "readonly", "usernames": list(readonly_users)}],
-        "policies": [{"rules": ["no-commands"], "subjects": ["readonly"]}],
+        "policies": [{"rules": ["read-only"], "subjects": ["readonly"]}],
     }
 
 
@@ -158,7 +171,8 @@ def configure_router_parser(p: argparse.ArgumentParser) -> argparse.ArgumentPars
         "--readonly-user",
         action="append",
         metavar="USER",
-        help="a user that may watch but not command (repeatable; needs --usrpwd-dict)",
+        help="a user that may watch but not command, inject faults or publish anything "
+        "under quadftc/ (repeatable; needs --usrpwd-dict)",
     )
     return p
 

@@ -397,24 +397,26 @@ def free_port() -> int:
 
 
 def start_router_process(
-    endpoint: str, *extra: str, timeout: float = 10.0
+    endpoint: str | None,
+    *extra: str,
+    timeout: float = 10.0,
+    cwd: str | Path | None = None,
+    cmd: list[str] | None = None,
 ) -> subprocess.Popen[str]:
-    """Start ``python -m link.router --listen endpoint *extra`` and wait for its ready line.
-    The caller terminates it (``p.terminate(); p.wait()``). Raises RuntimeError if it does not
-    come up within ``timeout``."""
+    """Start ``python -m link.router --listen endpoint *extra`` (no ``--listen`` when
+    ``endpoint`` is None; ``cmd`` replaces ``python -m link.router``, e.g. ``[python, "-m",
+    "ground_station.cli", "router"]``) in ``cwd`` and wait for its ready line. The caller
+    terminates it (``p.terminate(); p.wait()``). Raises RuntimeError if it does not come up
+    within ``timeout``."""
     root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ)
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     import tempfile
 
     err_file = tempfile.TemporaryFile(mode="w+")  # not a pipe: a chatty router never blocks
-    p = subprocess.Popen(
-        [sys.executable, "-m", "link.router", "--listen", endpoint, *extra],
-        stdout=subprocess.PIPE,
-        stderr=err_file,
-        text=True,
-        env=env,
-    )
+    argv = list(cmd or [sys.executable, "-m", "link.router"])
+    argv += (["--listen", endpoint] if endpoint is not None else []) + list(extra)
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=err_file, text=True, env=env, cwd=cwd)
     ready: list[str] = []
     th = threading.Thread(target=lambda: ready.append(p.stdout.readline()), daemon=True)  # type: ignore[union-attr]
     th.start()

@@ -26,7 +26,13 @@ Design rules (DESIGN.md section 7):
 * forking after open breaks the child: a child process that inherits a transport gets
   RuntimeError on use, and its ``close`` only forgets the session;
 * exceptions in our threads and in the user's event callback are logged with the traceback
-  and counted in ``stats["callback_errors"]``.
+  and counted in ``stats["callback_errors"]``;
+* the Zenoh links of the session are watched (a transport events listener): when the last one
+  closes (a router killed or restarted, a peer gone) an *outage* begins; Zenoh retries the
+  ``connect`` endpoints by itself (``connect/retry``; for clients, default here every 0.25 s
+  growing to 1 s), and when a link opens again the outage ends. Outages, reconnections, the
+  time spent disconnected and the sends made meanwhile (which reach no one) are counted in
+  ``stats``, logged as warnings and returned by :meth:`ZenohTransport.link_status`.
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ from typing import Any, Literal
 import zenoh
 
 __all__ = [
+    "DEFAULT_CONNECT_RETRY",
     "DEFAULT_PREFIX",
     "LivelinessEvent",
     "ZenohOpenError",
@@ -66,6 +73,14 @@ _STREAM_TEL, _STREAM_REL = 0, 1
 LivelinessEvent = tuple[float, str, str]
 
 _LIVE: weakref.WeakSet[ZenohTransport] = weakref.WeakSet()
+
+#: ``connect/retry`` of a client when the config does not set it: Zenoh's own default waits
+#: up to 4 s between attempts, so a restarted router would wait up to 4 s for its clients
+DEFAULT_CONNECT_RETRY: dict[str, float] = {
+    "period_init_ms": 250,
+    "period_max_ms": 1000,
+    "period_increase_factor": 2,
+}
 
 
 def _close_all_at_exit() -> None:
@@ -143,9 +158,19 @@ class ZenohTransport:
         express: send samples without batching (lower latency; default True).
         on_event: gcs: called as ``on_event(vehicle, "join"|"leave")`` from our thread.
 
+    In client mode ``connect/retry`` is :data:`DEFAULT_CONNECT_RETRY` unless ``config_file``
+    or ``config_overrides`` set it (peers keep Zenoh's default). A session retrying a frozen
+    peer or router (one that accepts TCP and never answers) waits in :meth:`close` for the
+    pending handshake, up to ``transport/unicast/open_timeout`` (10 s), as Zenoh does.
+
     ``stats``: ``sent``, ``reliable_sent``, ``bytes_sent``, ``send_errors``, ``received``,
     ``bytes_received``, ``lost`` (sequence gaps), ``queue_dropped`` (receive deque overflow),
-    ``callback_errors``, ``joins``, ``leaves``.
+    ``callback_errors``, ``joins``, ``leaves``; and, for the Zenoh links: ``disconnects``
+    (outages begun: the last link closed after one had been open), ``reconnects`` (outages
+    ended), ``disconnected_s`` (time in the outages that ended, seconds; see
+    :meth:`link_status` for the current one), ``sent_while_disconnected`` and
+    ``reliable_while_disconnected`` (sends made during an outage, with no link open: they
+    reach no one, and the receiver counts them in its ``lost`` once it hears from us again).
 
     Raises ValueError for a bad role/vehicle/config and :class:`ZenohOpenError` when the
     session cannot open (a client whose router is absent or refuses it, a port in use, ...).
@@ -195,8 +220,11 @@ class ZenohTransport:
         self._seq = [0, 0]
         self._pubs_to: dict[str, tuple[zenoh.Publisher, zenoh.Publisher]] = {}
         self._threads: list[threading.Thread] = []
-        self._subs: list[zenoh.Subscriber[Any]] = []
+        self._subs: list[Any] = []  # subscribers and the transport events listener
         self._token: zenoh.LivelinessToken | None = None
+        self._links: set[str] = set()  # ids of the Zenoh nodes we have a transport with
+        self._down_since: float | None = None  # monotonic start of the current outage
+        self._outage_sent = 0
         self.stats: dict[str, Any] = dict.fromkeys(
             (
                 "sent",
@@ -210,9 +238,14 @@ class ZenohTransport:
                 "callback_errors",
                 "joins",
                 "leaves",
+                "disconnects",
+                "reconnects",
+                "sent_while_disconnected",
+                "reliable_while_disconnected",
             ),
             0,
         )
+        self.stats["disconnected_s"] = 0.0
         self.config = build_config(
             mode=mode,
             listen=listen,
@@ -220,6 +253,9 @@ class ZenohTransport:
             config_file=config_file,
             overrides=config_overrides,
         )
+        if mode == "client" and json.loads(self.config.get_json("connect/retry")) is None:
+            self.config.insert_json5("connect/retry", json.dumps(DEFAULT_CONNECT_RETRY))
+        self._mode = mode
         try:
             self.session: zenoh.Session = zenoh.open(self.config)
         except zenoh.ZError as e:
@@ -238,6 +274,14 @@ class ZenohTransport:
     # -- setup
     def _declare(self, ring_size: int) -> None:
         s = self.session
+        # the links first: events queue in the channel until our thread starts, after the
+        # snapshot of the links open now (adding a link twice is harmless)
+        tl = s.info.declare_transport_events_listener(
+            zenoh.handlers.RingChannel(1024), history=True
+        )
+        self._subs.append(tl)
+        self._links.update(str(t.zid) for t in s.info.transports())
+        self._start(self._drain_transport, tl.handler, "links")
         if self.role == "vehicle":
             out_key, in_key = self.keys["down"], self.keys["up"]
         else:
@@ -353,6 +397,76 @@ class ZenohTransport:
             except Exception:
                 self._count_error("handling a liveliness event (or in on_event)")
 
+    def _drain_transport(self, handler: Any) -> None:
+        while True:
+            try:
+                event = handler.recv()
+            except zenoh.ZError:
+                return
+            except Exception:
+                if self._closed:
+                    return
+                self._count_error("receiving a transport event")
+                continue
+            if self._closed:
+                return  # our own close() ends the links: not an outage
+            try:
+                zid = str(event.transport.zid)
+                opened = event.kind == zenoh.SampleKind.PUT
+                what = str(event.transport.whatami)
+                msg: tuple[Any, ...] | None = None
+                with self._cond:
+                    was_up = bool(self._links)
+                    if opened:
+                        self._links.add(zid)
+                    else:
+                        self._links.discard(zid)
+                    now = time.monotonic()
+                    if was_up and not self._links:
+                        self.stats["disconnects"] += 1
+                        self._down_since = now
+                        self._outage_sent = 0
+                        msg = (
+                            "Zenoh %s %s: lost its last Zenoh link (%s %s); retrying %s",
+                            self.role,
+                            self.vehicle_id,
+                            what,
+                            zid,
+                            self._endpoints() or "(waiting for peers)",
+                        )
+                    elif not was_up and self._links and self._down_since is not None:
+                        down = now - self._down_since
+                        self.stats["reconnects"] += 1
+                        self.stats["disconnected_s"] += down
+                        self._down_since = None
+                        msg = (
+                            "Zenoh %s %s: reconnected (%s %s) after %.2f s without a link; "
+                            "%d sends made meanwhile reached no one (%d outages, %d sends "
+                            "lost so far)",
+                            self.role,
+                            self.vehicle_id,
+                            what,
+                            zid,
+                            down,
+                            self._outage_sent,
+                            self.stats["disconnects"],
+                            self.stats["sent_while_disconnected"],
+                        )
+                    self._cond.notify_all()
+                if msg is not None:
+                    log.warning(*msg)
+            except Exception:
+                self._count_error("handling a transport event")
+
+    def _endpoints(self) -> str:
+        try:
+            eps = json.loads(self.config.get_json("connect/endpoints"))
+        except Exception:
+            return ""
+        if isinstance(eps, dict):
+            eps = eps.get(self._mode, [])
+        return ", ".join(str(e) for e in eps or [])
+
     def _count_error(self, what: str) -> None:
         self.stats["callback_errors"] += 1
         log.exception("ZenohTransport(%s, %s): error %s", self.role, self.vehicle_id, what)
@@ -372,6 +486,10 @@ class ZenohTransport:
         with self._lock:
             self._seq[stream] += 1
             att = _ATT.pack(self._tag, stream, self._seq[stream] & 0xFFFFFFFF)
+            if self._down_since is not None and not self._has_link():
+                self.stats["sent_while_disconnected"] += 1
+                self.stats["reliable_while_disconnected"] += int(reliable)
+                self._outage_sent += 1
             try:
                 (rel if reliable else tel).put(bytes(data), attachment=att)
             except Exception:
@@ -451,6 +569,50 @@ class ZenohTransport:
         except Exception:
             return False
         return bool(getattr(ms, "matching", ms))
+
+    def _has_link(self) -> bool:
+        # asked of the session itself: our event thread may not have seen a new link yet
+        try:
+            return any(True for _ in self.session.info.transports())
+        except Exception:
+            return False
+
+    # -- the Zenoh links
+    @property
+    def connected(self) -> bool:
+        """True while the session has at least one Zenoh link (to the router in client mode,
+        to some peer or router in peer mode)."""
+        with self._cond:
+            return bool(self._links) and not self._closed
+
+    def wait_connected(self, timeout: float, connected: bool = True) -> bool:
+        """Block up to ``timeout`` s until :attr:`connected` is ``connected``; True if so."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: self._closed or bool(self._links) == connected, timeout
+            ) and (bool(self._links) == connected and not self._closed)
+
+    def link_status(self) -> dict[str, Any]:
+        """What the Zenoh links did: ``{"connected", "links"`` (ids of the Zenoh nodes we
+        have a transport with), ``"down_for_s"`` (the current outage so far, 0.0 if none),
+        ``"disconnected_s"`` (every outage, the current one included), ``"disconnects"``,
+        ``"reconnects"``, ``"sent_while_disconnected"``, ``"reliable_while_disconnected"``,
+        ``"lost"`` (samples from the other side never received: gaps in its sequence
+        numbers)}``."""
+        with self._cond:
+            down = 0.0 if self._down_since is None else time.monotonic() - self._down_since
+            st = self.stats
+            return {
+                "connected": bool(self._links) and not self._closed,
+                "links": sorted(self._links),
+                "down_for_s": down,
+                "disconnected_s": st["disconnected_s"] + down,
+                "disconnects": st["disconnects"],
+                "reconnects": st["reconnects"],
+                "sent_while_disconnected": st["sent_while_disconnected"],
+                "reliable_while_disconnected": st["reliable_while_disconnected"],
+                "lost": st["lost"],
+            }
 
     # -- liveliness (gcs)
     def vehicles(self, timeout: float = 1.0) -> list[str]:

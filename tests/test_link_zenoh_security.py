@@ -1,19 +1,24 @@
 """Zenoh router security over loopback: user/password authentication, a read-only ground
-station (access control) and TLS with a self-signed CA made with openssl."""
+station (access control: no commands, no forged telemetry or vehicles), TLS with a self-signed
+CA made with openssl, and the complete setup of docs/zenoh.md run from the page itself."""
 
 from __future__ import annotations
 
 import json
+import re
+import shlex
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from link.router import readonly_acl
 from link.transport import free_port, start_router_process
-from link.zenoh_link import ZenohOpenError, ZenohTransport
+from link.zenoh_link import ZenohOpenError, ZenohTransport, build_config, key_exprs
 
 TIMEOUT_S = 3.0
 
@@ -90,57 +95,11 @@ def test_client_without_or_with_wrong_credentials_cannot_join(secured_router):
 
 
 def _make_ca(d: Path) -> dict[str, Path]:
-    """A self-signed CA and a server certificate for localhost/127.0.0.1 (openssl)."""
-    ca_key, ca, key, csr, crt, ext = (
-        d / n for n in ("ca.key", "ca.pem", "srv.key", "srv.csr", "srv.pem", "ext.cnf")
-    )
-    ext.write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    run = lambda *a: subprocess.run(["openssl", *a], check=True, capture_output=True, timeout=30)  # noqa: E731
-    run(
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        str(ca_key),
-        "-out",
-        str(ca),
-        "-days",
-        "2",
-        "-subj",
-        "/CN=quadftc test CA",
-    )
-    run(
-        "req",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-keyout",
-        str(key),
-        "-out",
-        str(csr),
-        "-subj",
-        "/CN=localhost",
-    )
-    run(
-        "x509",
-        "-req",
-        "-in",
-        str(csr),
-        "-CA",
-        str(ca),
-        "-CAkey",
-        str(ca_key),
-        "-CAcreateserial",
-        "-out",
-        str(crt),
-        "-days",
-        "2",
-        "-extfile",
-        str(ext),
-    )
-    return {"ca": ca, "key": key, "cert": crt}
+    """The CA and the router's certificate (localhost, 127.0.0.1) made by the openssl
+    commands of docs/zenoh.md, run as written there."""
+    subprocess.run(["sh", "-e", "-c", _doc_blocks()[1]["certs"]], cwd=d, check=True,
+                   capture_output=True, timeout=60)  # fmt: skip
+    return {"ca": d / "ca.pem", "key": d / "router.key", "cert": d / "router.pem"}
 
 
 @pytest.mark.skipif(
@@ -171,3 +130,163 @@ def test_tls_router_with_self_signed_ca(tmp_path: Path):
     finally:
         p.terminate()
         p.wait(5)
+
+
+def test_readonly_user_cannot_forge_telemetry_or_a_vehicle(secured_router):
+    """Beyond commands: the read-only user's puts on ``down`` (forged telemetry) and its
+    liveliness tokens (a forged vehicle) are denied too; the same by the full user arrive,
+    so the check can fail."""
+    ep = secured_router
+    forged = {}
+    with (
+        _client("vehicle", ep, "vehicle1", "vpass") as veh,
+        ZenohTransport(
+            "gcs", "*", connect=[ep], mode="client", config_overrides=_cred("gcs", "gpass")
+        ) as gcs,
+    ):
+        assert gcs.wait_event("1", "join", TIMEOUT_S)
+        for user, pw, vid in (("viewer", "vwpass", "7"), ("gcs", "gpass", "8")):
+            cfg = build_config(mode="client", connect=[ep], overrides=_cred(user, pw))
+            with zenoh.open(cfg) as s:
+                token = s.liveliness().declare_token(key_exprs(vid)["alive"])
+                pub = s.declare_publisher(key_exprs("1")["down"])
+                joined = gcs.wait_event(vid, "join", 1.5 if user == "viewer" else TIMEOUT_S)
+                fake = f"forged-{user}".encode()
+                got: list[bytes] = []
+                deadline = time.monotonic() + (1.0 if user == "viewer" else TIMEOUT_S)
+                while time.monotonic() < deadline and not (fake in got and b"real" in got):
+                    pub.put(fake)
+                    veh.send(b"real")  # the vehicle's telemetry keeps arriving meanwhile
+                    gcs.wait(0.05)
+                    got += [d for _, d in gcs.recv_from()]
+                forged[user] = (joined, fake in got, b"real" in got)
+                token.undeclare()
+    assert forged["viewer"] == (False, False, True), forged
+    assert forged["gcs"] == (True, True, True), forged
+
+
+# ---- the setup of docs/zenoh.md, as written there ---------------------------------------------
+DOC = Path(__file__).resolve().parents[1] / "docs" / "zenoh.md"
+DOC_PORT = "7448"
+QUADFTC = [sys.executable, "-m", "ground_station.cli"]  # the `quadftc` console script
+
+
+def _doc_blocks() -> tuple[dict[str, str], dict[str, str]]:
+    """``({file name: content}, {command name: text})`` of the secure-setup section."""
+    text = DOC.read_text()
+    text = text[text.index("## Secure setup") : text.index("## Router restarts")]
+    blocks = re.findall(r"<!-- (file|run): (\S+) -->\n```[\w-]*\n(.*?)```", text, re.S)
+    files = {name: body for kind, name, body in blocks if kind == "file"}
+    runs = {name: body for kind, name, body in blocks if kind == "run"}
+    return files, runs
+
+
+def _doc_command(runs: dict[str, str], name: str, port: str) -> tuple[dict[str, str], list[str]]:
+    """The documented command ``name``: its leading ``VAR=value`` words and its argv."""
+    (line,) = [ln for ln in runs[name].splitlines() if ln.strip() and not ln.startswith("#")]
+    words = shlex.split(line.replace(DOC_PORT, port))
+    env = {}
+    while "=" in words[0] and not words[0].startswith("-"):
+        k, _, v = words.pop(0).partition("=")
+        env[k] = v
+    assert words[0] == "quadftc", line
+    return env, words
+
+
+def test_doc_secure_setup_is_complete():
+    files, runs = _doc_blocks()
+    assert set(files) == {"creds.txt", "router.json5", "vehicle1.json5", "client.json5"}
+    assert set(runs) >= {"certs", "router", "vehicle", "gcs-status", "gcs-inject", "viewer-status",
+                         "viewer-arm", "viewer-inject", "nocreds"}  # fmt: skip
+    # the documented router block is exactly what readonly_acl builds (zenoh normalizes both)
+    doc_cfg = zenoh.Config.from_json5(files["router.json5"])
+    ref = zenoh.Config()
+    ref.insert_json5("access_control", json.dumps(readonly_acl(["viewer"])))
+    assert json.loads(doc_cfg.get_json("access_control")) == json.loads(
+        ref.get_json("access_control")
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="the documented setup uses openssl")
+def test_documented_secure_setup(tmp_path: Path, monkeypatch, capsys):
+    """docs/zenoh.md "Secure setup", its files and commands as written (the port 7448 made a
+    free one; the vehicle's UDP ports kept off the defaults): the full ground station watches
+    and injects; the read-only one watches, and its command and fault injection never reach
+    the vehicle (no answer, nothing in the vehicle's event log, its state unchanged); a
+    client without credentials, with a wrong password or without the CA cannot join."""
+    from ground_station import cli
+    from ground_station.client import Vehicle
+
+    port = str(free_port())
+    files, runs = _doc_blocks()
+    for name, body in files.items():
+        (tmp_path / name).write_text(body.replace(DOC_PORT, port))
+    _make_ca(tmp_path)
+    monkeypatch.chdir(tmp_path)  # the configs name their files relative to it
+
+    def run(name: str, *, env: dict[str, str] | None = None, url_edit=None) -> tuple[int, str]:
+        doc_env, argv = _doc_command(runs, name, port)
+        monkeypatch.delenv("QUADFTC_ZENOH_PASSWORD", raising=False)
+        for k, v in {**doc_env, **(env or {})}.items():
+            monkeypatch.setenv(k, v)
+        if url_edit is not None:
+            i = argv.index("--url") + 1
+            argv[i] = url_edit(argv[i])
+        capsys.readouterr()
+        rc = cli.main(argv[1:])
+        out, err = capsys.readouterr()
+        return rc, out + err
+
+    _, r_argv = _doc_command(runs, "router", port)
+    assert r_argv[1] == "router"
+    router = start_router_process(None, *r_argv[2:], cmd=[*QUADFTC, "router"], cwd=tmp_path)
+    log_dir = tmp_path / "vlog"
+    _, v_argv = _doc_command(runs, "vehicle", port)
+    test_only = ["--no-api", "--bind-gcs", "0", "--gcs-udp", f"127.0.0.1:{free_port()}",
+                 "--log", str(log_dir)]  # fmt: skip
+    veh = subprocess.Popen([*QUADFTC, *v_argv[1:], *test_only], cwd=tmp_path,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+
+    def faults_injected() -> list[dict]:
+        lines = (log_dir / "events.jsonl").read_text().splitlines()
+        return [r for r in map(json.loads, lines) if r["event"] == "fault_inject"]
+
+    try:
+        viewer_url = _doc_command(runs, "viewer-status", port)[1][-1]
+        monkeypatch.setenv("QUADFTC_ZENOH_PASSWORD", "viewer-secret")
+        with Vehicle.connect(viewer_url, timeout=60) as watcher:  # the vehicle is up
+            watcher.wait_ready(30)
+            assert run("gcs-status")[0] == 0
+            rc, text = run("viewer-status")
+            assert rc == 0 and "disarmed" in text.lower(), text
+            # the viewer's arm and fault injection: no answer, and nothing changes
+            rc, text = run("viewer-arm")
+            assert rc == 3 and "no answer from the vehicle" in text, text
+            rc, text = run("viewer-inject")
+            assert rc == 3 and "no answer from the vehicle" in text, text
+            st = watcher.wait_message("QFTC_FAULT_STATUS", timeout=10)  # sent after them
+            assert st.n_active == 0 and watcher.wait_message("HEARTBEAT").base_mode & 128 == 0
+            assert faults_injected() == []
+            # the full ground station's injection arrives, and the viewer watches it
+            rc, text = run("gcs-inject")
+            assert rc == 0 and "injected on fa1" in text, text
+            watcher.wait_for(lambda v: "fa1" in ((v.fault_status or {}).get("active") or {}), 10)
+            assert [f["segment"]["channel"] for f in faults_injected()] == ["fa1"]
+        # who cannot join: no credentials, a wrong password, no CA
+        rc, text = run("nocreds")
+        assert rc == 2 and "cannot open a Zenoh client session" in text and "credentials" in text
+        rc, text = run("gcs-status", env={"QUADFTC_ZENOH_PASSWORD": "wrong"})
+        assert rc == 2 and "cannot open a Zenoh client session" in text, text
+        rc, text = run("gcs-status", url_edit=lambda u: u.replace("&config=client.json5", ""))
+        assert rc == 2 and "cannot open a Zenoh client session" in text, text
+    finally:
+        veh.terminate()
+        try:
+            veh.wait(10)
+        except subprocess.TimeoutExpired:
+            veh.kill()
+            veh.wait(5)
+        router.terminate()
+        router.wait(5)
+    assert veh.returncode == 0
