@@ -32,7 +32,7 @@ from firmware_sim.errors import ConfigError
 from firmware_sim.model.faults import ACTUATOR_CHANNELS, SENSOR_CHANNELS, FaultSegment
 from firmware_sim.model.faults import parse_segment as _parse_segment
 from link import frames as fr
-from link.mavlink import Codec, dialect, tlog_write
+from link.mavlink import Codec, dialect, split_frames, tlog_write
 from link.transport import RELIABLE_MSG_IDS, Transport, UdpTransport
 from link.udp import UdpEndpoint
 
@@ -58,6 +58,7 @@ CMD_DO_SET_MODE, CMD_MISSION_START, CMD_ARM = 176, 300, 400
 RETX_WINDOW_S = 10.0
 CMD_INJECT_FAILURE, CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE = 420, 511, 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+CMD_QFTC_RUN_RESET = 54000  # our dialect's MAV_CMD_QFTC_RUN_RESET (firmware_sim/reset.py)
 FORCE_DISARM_MAGIC = 21196
 
 # MAV_CMD_INJECT_FAILURE units and types (FAILURE_UNIT, FAILURE_TYPE)
@@ -107,10 +108,106 @@ TM_AX, TM_AY, TM_AZ, TM_YAW, TM_YAW_RATE = 64, 128, 256, 1024, 2048
 
 MISSION_ACCEPTED, MISSION_ERROR, MISSION_UNSUPPORTED_FRAME, MISSION_UNSUPPORTED = 0, 1, 2, 3
 MISSION_INVALID_SEQUENCE, MISSION_DENIED = 13, 14
+MISSION_NO_SPACE, MISSION_INVALID_PARAM5, MISSION_INVALID_PARAM7 = 4, 10, 12
 #: resend a MISSION_REQUEST_INT after this long without the item [s], at most this many times
 MISSION_RETRY_S, MISSION_RETRIES = 0.25, 8
 
 SL = K.LOG_SLICES
+
+# ---- rejected inputs (issue 8) -----------------------------------------------------------------
+#: messages with target_system/target_component that the handlers below serve
+_TARGETED = frozenset(
+    {
+        "COMMAND_LONG",
+        "COMMAND_INT",
+        "PARAM_REQUEST_LIST",
+        "PARAM_REQUEST_READ",
+        "PARAM_SET",
+        "MISSION_REQUEST_LIST",
+        "MISSION_REQUEST_INT",
+        "MISSION_REQUEST",
+        "MISSION_COUNT",
+        "MISSION_ITEM_INT",
+        "MISSION_ITEM",
+        "MISSION_CLEAR_ALL",
+        "MISSION_SET_CURRENT",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "QFTC_FAULT_INJECT",
+        "QFTC_FAULT_CLEAR",
+        "SETUP_SIGNING",
+        "QFTC_SCENARIO_CHUNK",
+    }
+)
+#: an ``input_reject`` record per reason at most this often [s of wall time]
+REJECT_LOG_PERIOD_S = 1.0
+#: a STATUSTEXT summary of new rejections at most this often [s of wall time]
+REJECT_REPORT_PERIOD_S = 5.0
+#: frame-level rejections: (name in rejection_counts(), Codec.stats key)
+_CODEC_REJECTS = (
+    ("frame_bad_crc", "bad_crc"),
+    ("frame_bad", "bad_frames"),
+    ("frame_unknown_id", "unknown_ids"),
+    ("frame_mavlink1", "mavlink1_rejected"),
+    ("frame_unsigned", "unsigned_rejected"),
+    ("frame_bad_signature", "bad_signature"),
+    ("frame_replay", "replay_rejected"),
+    ("garbage_bytes", "garbage_bytes"),
+)
+#: counted but not announced by STATUSTEXT (routine on shared networks, or reported elsewhere)
+_QUIET_REJECTS = frozenset(
+    {"wrong_target", "garbage_bytes", "frame_unsigned", "frame_bad_signature", "frame_replay"}
+)
+#: MAV_MISSION_RESULT -> rejection reason of a refused upload
+_MISSION_REJECT = {
+    MISSION_ERROR: "mission_error",
+    MISSION_UNSUPPORTED_FRAME: "mission_unsupported_frame",
+    MISSION_UNSUPPORTED: "mission_unsupported",
+    MISSION_INVALID_PARAM5: "mission_out_of_range",
+    MISSION_INVALID_PARAM7: "mission_bad_altitude",
+}
+#: MAV_RESULT -> rejection reason of a refused command
+_CMD_REJECT = {
+    1: "command_temp_rejected",
+    2: "command_denied",
+    3: "command_unsupported",
+    4: "command_failed",
+}
+
+# ---- receive bounds (issue 8): a flood must never starve the 1 kHz loop ------------------------
+#: at most this many datagrams are read from one link per poll (one poll per tick); the rest wait
+#: in the socket's receive buffer (the kernel drops what overflows it, as a full radio link would)
+MAX_RX_PER_POLL = 256
+#: wall-time budget of one poll [s]: datagrams are parsed and handled in arrival order until it
+#: is spent; after that only priority datagrams (RX_PRIORITY_IDS: heartbeats, commands,
+#: parameters, missions, setpoints, fault and signing messages) are, up to
+#: MAX_PRIORITY_PER_POLL per link, and the others are dropped and counted (``rx_dropped``)
+POLL_BUDGET_S = 4.0e-4
+MAX_PRIORITY_PER_POLL = 64
+#: datagram-drop and signing-rejection reports go to events.jsonl at most this often [s of wall
+#: time], and to a STATUSTEXT at most every RX_WARN_PERIOD_S
+RX_REPORT_PERIOD_S = 1.0
+RX_WARN_PERIOD_S = 10.0
+RX_PRIORITY_IDS: frozenset[int] = RELIABLE_MSG_IDS | frozenset(
+    {
+        mav.MAVLINK_MSG_ID_HEARTBEAT,
+        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+        mav.MAVLINK_MSG_ID_SETUP_SIGNING,
+        mav.MAVLINK_MSG_ID_QFTC_SCENARIO_CHUNK,  # part of a run reset (firmware_sim/reset.py)
+    }
+)
+
+
+_SETUP_SIGNING_ID = mav.MAVLINK_MSG_ID_SETUP_SIGNING
+#: the msgid field of a SETUP_SIGNING header (24-bit little-endian): a fast pre-check
+_SETUP_SIGNING_ID_BYTES = _SETUP_SIGNING_ID.to_bytes(3, "little")
+
+
+def _raw_msgid(data: bytes) -> int:
+    """The message id of the first MAVLink packet in a datagram, read from its header without
+    parsing (-1 when the datagram does not start with a MAVLink 2 header)."""
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | data[8] << 8 | data[9] << 16
+    return -1
 
 
 def _f32_bits_from_int(v: int) -> float:
@@ -188,6 +285,16 @@ class MavNode:
         self._warned: set[str] = set()
         self._fault_acks: dict[tuple, Any] = {}
         self.signing_rejections = 0
+        self._init_rejections()  # input validation counters (issue 8)
+        #: receive counters over all links: ``datagrams`` read, ``dropped`` (over the poll
+        #: budget, never parsed), ``polls_at_cap`` (polls that read MAX_RX_PER_POLL from a link:
+        #: more was waiting), ``unsigned``, ``bad_signature``, ``replay`` (signing rejections)
+        self.rx_stats: dict[str, int] = dict.fromkeys(
+            ("datagrams", "dropped", "polls_at_cap", "unsigned", "bad_signature", "replay"), 0
+        )
+        self._rx_reported: dict[str, int] = dict(self.rx_stats)
+        self._rx_report_wall = 0.0
+        self._rx_warn_wall = -math.inf
         try:
             for name, bind, remote in (
                 ("GCS", cfg.bind_gcs, cfg.gcs_udp),
@@ -195,7 +302,9 @@ class MavNode:
             ):
                 if bind is None:
                     continue
-                ep = UdpEndpoint(bind, remote, learn_partner=True)
+                # the partner is learned in poll, only from datagrams holding an accepted
+                # (and, with signing, signed) message: junk cannot redirect the link
+                ep = UdpEndpoint(bind, remote, learn_partner=False)
                 h, p = ep.local_address
                 self._add_link(
                     name,
@@ -225,7 +334,7 @@ class MavNode:
             raise
         veh.params.on_change.append(self._param_changed)
         if cfg.log_dir is not None:
-            self._tlog = open(Path(cfg.log_dir) / "vehicle.tlog", "ab")
+            self._tlog = V.open_log(Path(cfg.log_dir) / "vehicle.tlog", "ab")
             self._tlog_buf = io.BytesIO()  # records since the last flush (see flush)
         hx, hy, hz = veh.home_paper
         n, e, d = fr.pos_paper_to_ned(hx, hy, hz)
@@ -267,7 +376,43 @@ class MavNode:
             + (", signing required" if self.key else "")
             + "; UDP replies go to the last peer heard on each link"
         )
+        exposed = self.exposed_binds()
+        if exposed:
+            rows.append(
+                "WARNING: reachable from other machines: "
+                + ", ".join(exposed)
+                + ("" if self.key else " (and signing is off: anyone there can command it)")
+            )
+        else:
+            rows.append("every socket binds loopback (127.0.0.1) only: not reachable from others")
         return "\n".join(rows)
+
+    def exposed_binds(self) -> list[str]:
+        """The bound or listened-on addresses that are not loopback, as ``LINK HOST:PORT``
+        (Zenoh connect endpoints listen nowhere)."""
+        import ipaddress
+
+        def loopback(host: str) -> bool:
+            host = host.strip("[]")
+            if host == "localhost":
+                return True
+            try:
+                return ipaddress.ip_address(host).is_loopback
+            except ValueError:
+                return False  # a name: may resolve beyond this machine
+
+        out = []
+        for lk in self.links:
+            if lk.ep is not None:
+                h, p = lk.ep.local_address
+                if not loopback(h):
+                    out.append(f"{lk.name} {h}:{p}")
+        for e in self.veh.cfg.zenoh_listen:
+            _proto, _, addr = e.partition("/")
+            host = addr.rpartition(":")[0] or addr
+            if not loopback(host):
+                out.append(f"ZEN {e}")
+        return out
 
     @property
     def ports(self) -> dict[str, tuple[str, int]]:
@@ -278,11 +423,36 @@ class MavNode:
     def _send(self, lk: Link, msgs: list[Any]) -> None:
         if not msgs or lk.closed:
             return
-        data = b"".join(lk.codec.encode(m) for m in msgs)
+        try:
+            data = b"".join(lk.codec.encode(m) for m in msgs)
+        except (ValueError, OverflowError):
+            data = self._encode_each(lk, msgs)
+            if not data:
+                return
         # commands, acks, params, missions: BLOCK on Zenoh; telemetry: DROP (UDP: no effect)
         lk.transport.send(data, reliable=any(m.get_msgId() in RELIABLE_MSG_IDS for m in msgs))
         if self._tlog is not None:
             tlog_write(self._tlog_buf, data, time.time())
+
+    def _encode_each(self, lk: Link, msgs: list[Any]) -> bytes:
+        """Encode one by one, leaving out a message whose field does not fit its wire type (a
+        state far out of bounds, e.g. a velocity over 327 m/s in GLOBAL_POSITION_INT's cm/s):
+        telemetry must never stop the loop. Each is counted in ``encode_errors`` and logged
+        (``encode_error`` in events.jsonl, at most once a second per message)."""
+        out = []
+        for m in msgs:
+            try:
+                out.append(lk.codec.encode(m))
+            except (ValueError, OverflowError) as e:
+                name = m.get_type()
+                errs = self.encode_errors
+                errs[name] = errs.get(name, 0) + 1
+                last = self._reject_logged.get("encode:" + name)
+                now = time.monotonic()
+                if last is None or now - last[0] >= REJECT_LOG_PERIOD_S:
+                    self._reject_logged["encode:" + name] = (now, errs[name])
+                    self.veh.event("encode_error", msg=name, error=str(e), total=errs[name])
+        return b"".join(out)
 
     def reply(self, lk: Link, *msgs: Any) -> None:
         self._send(lk, list(msgs))
@@ -292,40 +462,126 @@ class MavNode:
             self._send(lk, list(msgs))
 
     def poll(self) -> None:
-        """Receive and handle everything waiting on every link (non-blocking)."""
+        """Receive and handle what is waiting on every link (non-blocking), within bounds.
+
+        Per link at most :data:`MAX_RX_PER_POLL` datagrams are read. They are handled in
+        arrival order until :data:`POLL_BUDGET_S` of wall time is spent (the budget is shared by
+        all links); past it only priority datagrams (:data:`RX_PRIORITY_IDS`, at most
+        :data:`MAX_PRIORITY_PER_POLL` per link) are, and the rest are dropped and counted in
+        ``rx_stats["dropped"]``. So a flood costs the loop a bounded time per tick and a real
+        command in it is still handled. The UDP partner (where streams go) moves only to the
+        sender of a datagram holding an accepted message (signed, when signing is on), just
+        before that datagram's messages are handled, so replies go to the sender."""
+        st = self.rx_stats
+        t_end = time.perf_counter() + POLL_BUDGET_S
         for lk in self.links:
             if lk.closed:
                 continue
-            for data in lk.transport.recv_all():
-                if self._tlog is not None:
-                    try:
-                        tlog_write(self._tlog_buf, data, time.time())
-                    except ValueError:
-                        pass  # not whole MAVLink packets: nothing for the tlog
-                for m in lk.codec.parse(data):
-                    try:
-                        self.handle(lk, m)
-                    except Exception as e:  # a bad message must never stop the loop
-                        self.veh.event("handler_error", msg=m.get_type(), error=repr(e))
-            st = lk.codec.stats
-            sig = (st["unsigned_rejected"], st["bad_signature"], st["replay_rejected"])
-            if sig != lk.last_signing_stats:
-                d = [a - b for a, b in zip(sig, lk.last_signing_stats, strict=True)]
-                lk.last_signing_stats = sig
-                self.signing_rejections += sum(d)
-                self.veh.event(
-                    "signing_reject",
-                    link=lk.name,
-                    unsigned=d[0],
-                    bad_signature=d[1],
-                    replay=d[2],
-                    total=self.signing_rejections,
-                )
-                if "sign" not in self._warned or self.veh.sim.k % 5000 == 0:
-                    self._warned.add("sign")
-                    self.veh.say(V.SEV_WARNING, f"Rejected {sum(d)} unsigned/bad-signed msg(s)")
+            ep = lk.ep
+            if ep is not None:
+                got: list[tuple[bytes, Any]] = ep.recv_all(MAX_RX_PER_POLL)
+            else:
+                got = [(d, None) for d in lk.transport.recv_all(MAX_RX_PER_POLL)]
+            n = len(got)
+            if n == 0:
+                continue
+            st["datagrams"] += n
+            if n >= MAX_RX_PER_POLL:
+                st["polls_at_cap"] += 1
+            n_prio = 0
+            for data, addr in got:
+                if time.perf_counter() > t_end:
+                    if _raw_msgid(data) not in RX_PRIORITY_IDS or n_prio >= MAX_PRIORITY_PER_POLL:
+                        st["dropped"] += 1
+                        continue
+                    n_prio += 1
+                self._handle_datagram(lk, ep, data, addr)
+            self._count_signing(lk)
+        self._report_rx()
         if self.uploads:
             self._mission_retries()
+
+    def _handle_datagram(self, lk: Link, ep: UdpEndpoint | None, data: bytes, addr: Any) -> None:
+        if self._tlog is not None:
+            try:
+                if _SETUP_SIGNING_ID_BYTES in data:  # may hold SETUP_SIGNING: its key stays out
+                    data_log = b"".join(
+                        f for f in split_frames(data) if _raw_msgid(f) != _SETUP_SIGNING_ID
+                    )
+                else:
+                    data_log = data
+                if data_log:
+                    tlog_write(self._tlog_buf, data_log, time.time())
+            except ValueError:
+                pass  # not whole MAVLink packets: nothing for the tlog
+        msgs = lk.codec.parse(data)
+        if msgs and ep is not None and addr is not None:
+            if self.key is None or any(m.get_signed() for m in msgs):
+                ep.learn(addr)
+        for m in msgs:
+            try:
+                self.handle(lk, m)
+            except Exception as e:  # a bad message must never stop the loop
+                self.veh.event("handler_error", msg=m.get_type(), error=repr(e))
+
+    def _count_signing(self, lk: Link) -> None:
+        """Add the link's new signing rejections to the counters (reported by _report_rx)."""
+        cs = lk.codec.stats
+        sig = (cs["unsigned_rejected"], cs["bad_signature"], cs["replay_rejected"])
+        if sig == lk.last_signing_stats:
+            return
+        d = [a - b for a, b in zip(sig, lk.last_signing_stats, strict=True)]
+        lk.last_signing_stats = sig
+        self.signing_rejections += sum(d)
+        st = self.rx_stats
+        st["unsigned"] += d[0]
+        st["bad_signature"] += d[1]
+        st["replay"] += d[2]
+
+    def _report_rx(self, force: bool = False) -> None:
+        """Signing rejections and flood drops since the last report: one ``signing_reject`` /
+        ``rx_dropped`` record in events.jsonl at most every RX_REPORT_PERIOD_S (the first at
+        once), and a STATUSTEXT at most every RX_WARN_PERIOD_S."""
+        st, old = self.rx_stats, self._rx_reported
+        if st == old:
+            return
+        now = time.perf_counter()
+        if not force and now - self._rx_report_wall < RX_REPORT_PERIOD_S:
+            return
+        self._rx_report_wall = now
+        d = {k: st[k] - old[k] for k in st}
+        self._rx_reported = dict(st)
+        warn = now - self._rx_warn_wall >= RX_WARN_PERIOD_S
+        nsig = d["unsigned"] + d["bad_signature"] + d["replay"]
+        if nsig:
+            self.veh.event(
+                "signing_reject",
+                unsigned=d["unsigned"],
+                bad_signature=d["bad_signature"],
+                replay=d["replay"],
+                total=self.signing_rejections,
+            )
+        if d["dropped"]:
+            self.veh.event(
+                "rx_dropped",
+                dropped=d["dropped"],
+                datagrams=d["datagrams"],
+                total_dropped=st["dropped"],
+                total_datagrams=st["datagrams"],
+            )
+        if warn and (nsig or d["dropped"]):
+            self._rx_warn_wall = now
+            if nsig:
+                self.veh.say(V.SEV_WARNING, f"Rejected {nsig} unsigned/bad-signed msg(s)")
+            if d["dropped"]:
+                self.veh.say(V.SEV_WARNING, f"Link flood: dropped {d['dropped']} datagram(s)")
+
+    def link_totals(self) -> dict[str, Any]:
+        """Whole-run receive figures: :attr:`rx_stats` and each link's codec counters."""
+        return {
+            **self.rx_stats,
+            "links": {lk.name: dict(lk.codec.stats) for lk in self.links},
+        }
 
     def flush(self) -> None:
         """Hand the tlog records buffered since the last call to the vehicle's writer thread."""
@@ -337,25 +593,33 @@ class MavNode:
         if w is not None:
             w.put(self._tlog, data)
         else:
-            self._tlog.write(data)
-            self._tlog.flush()
+            V.write_block(self._tlog, data)  # raises OSError (the records are dropped whole)
 
     def close(self) -> None:
+        """Close every link, then write the rest of the tlog (an OSError from that write is
+        raised after the file is closed); the receive totals go to events.jsonl first."""
+        self._report_rx(force=True)
+        self.veh.event("link_totals", **self.link_totals())
         for lk in self.links:
             try:
+                if hasattr(lk.transport, "link_status"):  # Zenoh: outages, sends lost in them
+                    self.veh.event("link_status", link=lk.name, **lk.transport.link_status())
                 lk.transport.close()
             except Exception as e:  # closing the others (and the tlog) must go on
                 self.veh.event("link_close_error", link=lk.name, error=repr(e))
         if self._tlog is not None:
-            self._tlog.write(self._tlog_buf.getvalue())
-            self._tlog.close()
-            self._tlog = None
+            fh, self._tlog = self._tlog, None
+            try:
+                V.write_block(fh, self._tlog_buf.getvalue())
+            finally:
+                fh.close()
 
     # ---- telemetry ---------------------------------------------------------------------------
     def emit(self) -> None:
         """Send the streams due at this tick and queued STATUSTEXTs, one datagram per link."""
         veh = self.veh
         k = veh.sim.k - 1  # the tick just stepped: the first tick emits every stream
+        self._report_rejections()
         texts = []
         while veh.events:
             sev, txt = veh.events.popleft()
@@ -617,9 +881,11 @@ class MavNode:
             health &= ~S.MAV_SYS_STATUS_PREARM_CHECK
         load = min(1000, round(veh.stats.last["cpu_percent"] * 10))
         errs = sum(lk.codec.stats["bad_crc"] + lk.codec.stats["bad_frames"] for lk in self.links)
+        rejected = min(sum(self.rejections.values()), 65535)  # errors_count1: see reject()
         return mav.MAVLink_sys_status_message(
-            present, present, health, load, 16000, -1, -1, 0, min(errs, 65535), 0, 0, 0, 0, 0, 0, 0
-        )
+            present, present, health, load, 16000, -1, -1, 0, min(errs, 65535), rejected, 0, 0,
+            0, 0, 0, 0,
+        )  # fmt: skip
 
     def _fault_status(self, us: int) -> Any:
         veh = self.veh
@@ -637,6 +903,78 @@ class MavNode:
     def mission_item_reached(self, seq: int) -> None:
         self.broadcast(mav.MAVLink_mission_item_reached_message(seq))
 
+    @property
+    def run_reset(self) -> Any:
+        """The run-reset service (:class:`firmware_sim.reset.RunReset`), made on first use."""
+        rr = self.__dict__.get("_run_reset")
+        if rr is None:
+            from firmware_sim.reset import RunReset
+
+            rr = self._run_reset = RunReset(self)
+        return rr
+
+    # ---- rejected inputs (issue 8) ------------------------------------------------------------
+    def _init_rejections(self) -> None:
+        #: inputs the message handlers refused, by reason (see :data:`REJECT_REASONS`)
+        self.rejections: dict[str, int] = {}
+        self._reject_logged: dict[str, tuple[float, int]] = {}  # reason -> (wall, total logged)
+        self._reject_reported = (-math.inf, 0)  # (wall, announced total) of the last STATUSTEXT
+        #: outgoing messages left out because a field did not fit its type, by message name
+        self.encode_errors: dict[str, int] = {}
+
+    def reject(self, reason: str, msg: str, detail: str = "") -> None:
+        """Count one refused input under ``reason`` and log it: an ``input_reject`` record in
+        events.jsonl (the first of a reason at once, then at most one a second per reason, with
+        the number since the previous record); a STATUSTEXT summary follows from emit()."""
+        n = self.rejections.get(reason, 0) + 1
+        self.rejections[reason] = n
+        now = time.monotonic()
+        last = self._reject_logged.get(reason)
+        if last is None or now - last[0] >= REJECT_LOG_PERIOD_S:
+            self._reject_logged[reason] = (now, n)
+            self.veh.event(
+                "input_reject",
+                reason=reason,
+                msg=msg,
+                detail=detail[:200],
+                count=n - (last[1] if last else 0),
+                total=n,
+            )
+
+    def rejection_counts(self) -> dict[str, int]:
+        """Every refused input so far, by reason: the handlers' :attr:`rejections` plus the
+        codecs' frame-level counters over all links (``frame_bad_crc``, ``frame_bad``,
+        ``frame_unknown_id``, ``frame_mavlink1``, ``frame_unsigned``, ``frame_bad_signature``,
+        ``frame_replay``; ``garbage_bytes`` counts bytes skipped between frames)."""
+        out = dict(self.rejections)
+        for key, stat in _CODEC_REJECTS:
+            n = sum(lk.codec.stats[stat] for lk in self.links)
+            if n:
+                out[key] = n
+        return out
+
+    def _report_rejections(self) -> None:
+        """At most every REJECT_REPORT_PERIOD_S of wall time, when inputs were refused since the
+        last report: one STATUSTEXT ``Rejected N input(s): reason n, ...`` (the largest reasons;
+        ``wrong_target`` is counted but not announced) and an ``input_rejections`` record with the
+        totals in events.jsonl."""
+        now = time.monotonic()
+        last_wall, last_total = self._reject_reported
+        if now - last_wall < REJECT_REPORT_PERIOD_S:
+            return
+        counts = self.rejection_counts()
+        loud = {k: v for k, v in counts.items() if k not in _QUIET_REJECTS}
+        total = sum(loud.values())
+        if total == last_total:
+            return
+        self._reject_reported = (now, total)
+        self.veh.event("input_rejections", **counts)
+        top = sorted(loud.items(), key=lambda kv: -kv[1])[:3]
+        self.veh.say(
+            V.SEV_WARNING,
+            f"Rejected {total - last_total} input(s): " + ", ".join(f"{k} {v}" for k, v in top),
+        )
+
     # ---- dispatch ----------------------------------------------------------------------------
     def _for_us(self, m: Any) -> bool:
         ts = getattr(m, "target_system", 0)
@@ -644,30 +982,40 @@ class MavNode:
         return ts in (0, self.sysid) and tc in (0, COMPID)
 
     def handle(self, lk: Link, m: Any) -> None:
-        """Handle one accepted incoming message."""
+        """Handle one accepted incoming message. A message addressed to another system or
+        component is counted (``wrong_target``) and ignored; an exception in a handler is
+        counted (``handler_error``) and re-raised (poll logs it and goes on)."""
+        try:
+            self._dispatch(lk, m)
+        except Exception as e:
+            self.reject("handler_error", m.get_type(), repr(e))
+            raise
+
+    def _dispatch(self, lk: Link, m: Any) -> None:
         t = m.get_type()
         if t == "HEARTBEAT":
             if m.get_srcSystem() != self.sysid:
                 self.veh.gcs_heartbeat()
             return
+        if t in _TARGETED and not self._for_us(m):
+            self.reject(
+                "wrong_target",
+                t,
+                f"target {getattr(m, 'target_system', 0)}/{getattr(m, 'target_component', 0)}",
+            )
+            return
         if t in ("COMMAND_LONG", "COMMAND_INT"):
-            if self._for_us(m):
-                self._command(lk, m)
+            self._command(lk, m)
         elif t == "PARAM_REQUEST_LIST":
-            if self._for_us(m):
-                self.reply(lk, *[self._param_value(i) for i in range(len(self.veh.params.specs))])
+            self.reply(lk, *[self._param_value(i) for i in range(len(self.veh.params.specs))])
         elif t == "PARAM_REQUEST_READ":
-            if self._for_us(m):
-                self._param_read(lk, m)
+            self._param_read(lk, m)
         elif t == "PARAM_SET":
-            if self._for_us(m):
-                self._param_set(lk, m)
+            self._param_set(lk, m)
         elif t.startswith("MISSION_"):
-            if self._for_us(m):
-                self._mission(lk, m)
+            self._mission(lk, m)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
-            if self._for_us(m):
-                self._setpoint(m)
+            self._setpoint(m)
         elif t == "TIMESYNC":
             if m.tc1 == 0:
                 self.reply(lk, mav.MAVLink_timesync_message(round(self.veh.t * 1e9), m.ts1))
@@ -680,14 +1028,13 @@ class MavNode:
                     ),
                 )
         elif t == "QFTC_FAULT_INJECT":
-            if self._for_us(m):
-                self._qftc_inject(lk, m)
+            self._qftc_inject(lk, m)
         elif t == "QFTC_FAULT_CLEAR":
-            if self._for_us(m):
-                self._qftc_clear(lk, m)
+            self._qftc_clear(lk, m)
         elif t == "SETUP_SIGNING":
-            if self._for_us(m):
-                self._setup_signing(lk, m)
+            self._setup_signing(lk, m)
+        elif t == "QFTC_SCENARIO_CHUNK" and self._for_us(m):  # run resets (firmware_sim/reset.py)
+            self.run_reset.chunk(m)
 
     # ---- commands ----------------------------------------------------------------------------
     def _ack(self, lk: Link, m: Any, cmd: int, result: int, text: str = "") -> None:
@@ -729,6 +1076,8 @@ class MavNode:
         self._current_link = lk
         result, text, after = self._do_command(cmd, p, frame)
         lk.last_cmd[src] = (key, now, result)
+        if result != V.RESULT_ACCEPTED:
+            self.reject(_CMD_REJECT.get(result, "command_refused"), m.get_type(), f"{cmd}: {text}")
         self.veh.event(
             "command",
             link=lk.name,
@@ -792,6 +1141,8 @@ class MavNode:
             return V.RESULT_ACCEPTED, "", [self.build(148)]
         if cmd == CMD_INJECT_FAILURE:
             return self._inject_failure(p)
+        if cmd == CMD_QFTC_RUN_RESET:
+            return self.run_reset.command(p)
         return V.RESULT_UNSUPPORTED, "", []
 
     def _set_interval(self, p: list[float]) -> tuple[int, str, list]:
@@ -870,6 +1221,8 @@ class MavNode:
             check_overlaps([*veh.sim.faults[0].segments, *segs], "MAV_CMD_INJECT_FAILURE")
         except ConfigError as e:
             return V.RESULT_FAILED, f"Failure refused: {e}"[:150], []
+        if veh.sim.faults[0].n + len(segs) > V.MAX_FAULT_SEGMENTS:
+            return V.RESULT_FAILED, f"Failure refused: {V.MAX_FAULT_SEGMENTS} faults already", []
         for s in segs:
             veh.inject_fault(s)
         return V.RESULT_ACCEPTED, "", []
@@ -890,11 +1243,13 @@ class MavNode:
             self.reply(lk, cached)
             return
         if m.channel >= len(CHANNELS):
+            self.reject("fault_rejected", m.get_type(), f"bad channel {m.channel}")
             ack = self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, f"bad channel {m.channel}")
             self._remember_ack(content, ack)
             return
         kind = QFTC_KINDS.get(m.fault_type)
         if kind is None:
+            self.reject("fault_rejected", m.get_type(), f"bad fault_type {m.fault_type}")
             ack = self._qftc_ack(
                 lk, m.request_id, QFTC_REJECTED, 0, f"bad fault_type {m.fault_type}"
             )
@@ -904,7 +1259,7 @@ class MavNode:
         start = veh.t if math.isnan(m.start_s) else float(m.start_s)
         dur = float(m.duration_s)
         d: dict[str, Any] = {"channel": ch, "type": kind, "start_s": start}
-        if math.isfinite(dur):
+        if not (math.isnan(dur) or dur == math.inf):  # NaN, +inf: no end; -inf is refused
             d["end_s"] = start + dur
         for name in QFTC_KIND_PARAMS[kind]:
             d[name] = float(getattr(m, name))
@@ -924,6 +1279,7 @@ class MavNode:
             # goes to the event log)
             reason = f"{e.problem} ({e.key})" if isinstance(e, ConfigError) else str(e)
             veh.event("fault_reject", request=m.request_id, reason=str(e))
+            self.reject("fault_rejected", m.get_type(), str(e))
             ack = self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, reason)
         else:
             ack = self._qftc_ack(lk, m.request_id, QFTC_ACCEPTED, idx, seg.describe())
@@ -959,6 +1315,7 @@ class MavNode:
         elif m.channel < len(CHANNELS):
             ch = CHANNELS[m.channel]
         else:
+            self.reject("fault_rejected", m.get_type(), f"bad channel {m.channel}")
             return self._qftc_ack(lk, m.request_id, QFTC_REJECTED, 0, f"bad channel {m.channel}")
         n = self.veh.clear_faults(ch)
         return self._qftc_ack(lk, m.request_id, QFTC_ACCEPTED, n, f"cleared {n}")
@@ -985,10 +1342,14 @@ class MavNode:
         if m.param_index >= 0:
             if m.param_index < len(self.veh.params.specs):
                 self.reply(lk, self._param_value(m.param_index))
+            else:
+                self.reject("param_unknown", "PARAM_REQUEST_READ", f"index {m.param_index}")
             return
         i = self.veh.params.index.get(self._pid(m))
         if i is not None:
             self.reply(lk, self._param_value(i))
+        else:
+            self.reject("param_unknown", "PARAM_REQUEST_READ", repr(self._pid(m)))
 
     def _param_set(self, lk: Link, m: Any) -> None:
         veh = self.veh
@@ -996,6 +1357,7 @@ class MavNode:
         i = veh.params.index.get(name)
         if i is None:
             veh.event("param_refused", name=name, reason="unknown")
+            self.reject("param_unknown", "PARAM_SET", repr(name))
             return  # PX4 stays silent for unknown names
         spec = veh.params.specs[i]
         v = float(m.param_value)
@@ -1005,6 +1367,17 @@ class MavNode:
         if not ok:
             veh.say(V.SEV_WARNING, f"PARAM_SET refused: {why}")
             veh.event("param_refused", name=name, value=v, reason=why)
+            if spec.readonly:
+                reason = "param_read_only"
+            elif not math.isfinite(v):
+                reason = "param_non_finite"
+            elif spec.kind == "int" and v != round(v):
+                reason = "param_not_integer"
+            elif not spec.min <= v <= spec.max:
+                reason = "param_out_of_range"
+            else:
+                reason = "param_denied"  # a rule beyond the range (e.g. only while disarmed)
+            self.reject(reason, "PARAM_SET", why)
         else:
             veh.event("param_set", name=name, value=v)
         self.broadcast(self._param_value(i))
@@ -1020,6 +1393,8 @@ class MavNode:
             self.reply(lk, mav.MAVLink_mission_count_message(*src, n, mtype))
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             items = veh.mission.raw if mtype == 0 else []
+            if not 0 <= m.seq < len(items):
+                self.reject("mission_invalid_sequence", t, f"seq {m.seq} of {len(items)}")
             if 0 <= m.seq < len(items):
                 it = items[m.seq]
                 self.reply(
@@ -1047,12 +1422,22 @@ class MavNode:
                 )
         elif t == "MISSION_COUNT":
             if mtype != 0:
+                if m.count != 0:
+                    self.reject("mission_unsupported", t, f"mission_type {mtype}")
                 self.reply(
                     lk,
                     mav.MAVLink_mission_ack_message(
                         *src, MISSION_ACCEPTED if m.count == 0 else MISSION_UNSUPPORTED, mtype
                     ),
                 )
+                return
+            if m.count > V.MAX_MISSION_ITEMS:
+                self.reject("mission_too_many_items", t, f"{m.count} > {V.MAX_MISSION_ITEMS}")
+                veh.say(
+                    V.SEV_WARNING,
+                    f"Mission refused: {m.count} items (at most {V.MAX_MISSION_ITEMS})",
+                )
+                self.reply(lk, mav.MAVLink_mission_ack_message(*src, MISSION_NO_SPACE, 0))
                 return
             if m.count == 0:
                 veh.mission = V.Mission()
@@ -1068,12 +1453,16 @@ class MavNode:
                 if done is not None and m.seq == done[0] - 1:
                     # our MISSION_ACK was lost and the sender re-sent its last item: ack again
                     self.reply(lk, mav.MAVLink_mission_ack_message(*src, done[1], 0))
+                else:
+                    self.reject("mission_unexpected_item", t, f"seq {m.seq}, no upload")
                 return
             if up is None or mtype != 0:
+                self.reject("mission_unexpected_item", t, f"seq {m.seq}, mission_type {mtype}")
                 return
             if m.seq != up.next_seq:
                 if m.seq < up.next_seq:
                     return  # a duplicate
+                self.reject("mission_invalid_sequence", t, f"seq {m.seq}, expected {up.next_seq}")
                 self._request_item(up)
                 return
             if t == "MISSION_ITEM":  # float coordinates: as MISSION_ITEM_INT encodes them
@@ -1085,11 +1474,15 @@ class MavNode:
                 self._request_item(up)
                 return
             del self.uploads[src[0]]
-            res, mission = self._parse_mission(up.items)
+            res, mission, why = self._parse_mission(up.items)
             self._last_upload[src[0]] = (up.count, res)
             if res == MISSION_ACCEPTED:
                 veh.mission = mission
                 veh.say(V.SEV_INFO, f"Mission uploaded: {len(up.items)} items")
+            else:
+                self.reject(_MISSION_REJECT.get(res, "mission_error"), t, why)
+                veh.say(V.SEV_WARNING, f"Mission refused: {why}")
+                veh.event("mission_refused", result=res, reason=why)
             self.reply(lk, mav.MAVLink_mission_ack_message(*src, res, 0))
         elif t == "MISSION_CLEAR_ALL":
             if mtype == 0:
@@ -1118,54 +1511,79 @@ class MavNode:
                 else:
                     self._request_item(up)
 
-    def _parse_mission(self, items: list[Any]) -> tuple[int, V.Mission]:
+    def _parse_mission(self, items: list[Any]) -> tuple[int, V.Mission, str]:
+        """The uploaded items as a mission: (MAV_MISSION_RESULT, mission, reason if refused).
+        Positions must be finite, within MAX_RANGE_M of home, not below the ground and at most
+        MAX_ALT_M above home (vehicle.py); the trajectory is checked when the mission starts."""
         veh = self.veh
         mis = V.Mission(raw=list(items))
         last = tuple(veh.ref_row[0:3]) if veh.armed else veh._state_pos()
-        for it in items:
-            cmd, frame = int(it.command), int(it.frame)
-            if cmd not in (CMD_NAV_WAYPOINT, CMD_NAV_TAKEOFF, CMD_NAV_LAND, CMD_NAV_RTL):
-                return MISSION_UNSUPPORTED, mis
-            if cmd == CMD_NAV_RTL:
-                mis.points.append((veh.home_paper[0], veh.home_paper[1], last[2]))
-                mis.land_at_end = True
+        gz = float(veh.sim.ground_z[0])
+        for seq, it in enumerate(items):  # every item must download again (MISSION_ITEM_INT)
+            if not all(isinstance(v, int) and -(2**31) <= v < 2**31 for v in (it.x, it.y)):
+                return MISSION_ERROR, mis, f"item {seq}: x, y not int32 ({it.x!r}, {it.y!r})"
+        for seq, it in enumerate(items):
+            res, why = self._parse_item(seq, it, mis, last, gz)
+            if res != MISSION_ACCEPTED:
+                return res, mis, why
+            if mis.land_at_end:
                 break
-            if frame in (mav.MAV_FRAME_LOCAL_NED,):
-                n, e, d = it.x * 1e-4, it.y * 1e-4, it.z
-            elif frame in (
+            last = mis.points[-1]
+        return MISSION_ACCEPTED, mis, ""
+
+    def _parse_item(
+        self, seq: int, it: Any, mis: V.Mission, last: tuple, gz: float
+    ) -> tuple[int, str]:
+        """Append mission item ``seq`` to ``mis``; (MAV_MISSION_RESULT, reason if refused)."""
+        veh = self.veh
+        cmd, frame = int(it.command), int(it.frame)
+        if cmd not in (CMD_NAV_WAYPOINT, CMD_NAV_TAKEOFF, CMD_NAV_LAND, CMD_NAV_RTL):
+            return MISSION_UNSUPPORTED, f"item {seq}: command {cmd} unsupported"
+        if cmd == CMD_NAV_RTL:
+            mis.points.append((veh.home_paper[0], veh.home_paper[1], last[2]))
+            mis.land_at_end = True
+            return MISSION_ACCEPTED, ""
+        if frame in (mav.MAV_FRAME_LOCAL_NED,):
+            n, e, d = it.x * 1e-4, it.y * 1e-4, it.z
+        elif frame in (
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mav.MAV_FRAME_GLOBAL,
+            mav.MAV_FRAME_GLOBAL_INT,
+        ):
+            rel = frame in (
                 mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                 mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                mav.MAV_FRAME_GLOBAL,
-                mav.MAV_FRAME_GLOBAL_INT,
-            ):
-                rel = frame in (
-                    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                    mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                )
-                alt = it.z + (self.home[2] if rel else 0.0)
-                if it.x == 0 and it.y == 0:  # no position: here
-                    n, e, _ = fr.pos_paper_to_ned(*last)
-                    d = self.home[2] - alt
-                else:
-                    n, e, d = fr.global_to_ned(it.x * 1e-7, it.y * 1e-7, alt, *self.home)
+            )
+            alt = it.z + (self.home[2] if rel else 0.0)
+            if it.x == 0 and it.y == 0:  # no position: here
+                n, e, _ = fr.pos_paper_to_ned(*last)
+                d = self.home[2] - alt
             else:
-                return MISSION_UNSUPPORTED_FRAME, mis
-            p = fr.pos_ned_to_paper(n, e, d)
-            if cmd == CMD_NAV_LAND:
-                mis.points.append((p[0], p[1], last[2]))
-                mis.land_at_end = True
-                break
-            if cmd == CMD_NAV_TAKEOFF:
-                p = (last[0], last[1], p[2])
-            if not all(math.isfinite(c) for c in p):
-                return MISSION_ERROR, mis
-            mis.points.append(p)
-            last = p
-        return MISSION_ACCEPTED, mis
+                n, e, d = fr.global_to_ned(it.x * 1e-7, it.y * 1e-7, alt, *self.home)
+        else:
+            return MISSION_UNSUPPORTED_FRAME, f"item {seq}: frame {frame} unsupported"
+        p = fr.pos_ned_to_paper(n, e, d)
+        if cmd == CMD_NAV_LAND:
+            p = (p[0], p[1], last[2])
+        elif cmd == CMD_NAV_TAKEOFF:
+            p = (last[0], last[1], p[2])
+        if not all(math.isfinite(c) for c in p):
+            return MISSION_ERROR, f"item {seq}: position not finite"
+        why = veh.check_position(p, f"item {seq}")
+        if why:
+            return MISSION_INVALID_PARAM7 if "above home" in why else MISSION_INVALID_PARAM5, why
+        if math.isfinite(gz) and p[2] < gz - 1e-6:
+            return MISSION_INVALID_PARAM7, f"item {seq}: {gz - p[2]:.1f} m below the ground"
+        mis.points.append(p)
+        if cmd == CMD_NAV_LAND:
+            mis.land_at_end = True
+        return MISSION_ACCEPTED, ""
 
     # ---- offboard ----------------------------------------------------------------------------
     def _setpoint(self, m: Any) -> None:
         if m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+            self.reject("setpoint_frame", m.get_type(), f"frame {m.coordinate_frame}")
             if "frame" not in self._warned:
                 self._warned.add("frame")
                 self.veh.say(V.SEV_WARNING, f"Setpoint frame {m.coordinate_frame} unsupported")
@@ -1183,13 +1601,30 @@ class MavNode:
         pos = vec((TM_X, TM_Y, TM_Z), (m.x, m.y, m.z), fr.pos_ned_to_paper)
         vel = vec((TM_VX, TM_VY, TM_VZ), (m.vx, m.vy, m.vz), fr.vel_ned_to_paper)
         acc = vec((TM_AX, TM_AY, TM_AZ), (m.afx, m.afy, m.afz), fr.vel_ned_to_paper)
-        yaw = None if tm & TM_YAW else fr.att_frd_to_paper(0.0, 0.0, m.yaw)[2]
-        yaw_rate = None if tm & TM_YAW_RATE else fr.rates_frd_to_paper(0.0, 0.0, m.yaw_rate)[2]
+        why = self.veh.check_setpoint(pos, vel, acc)
+        if not why and any(
+            not tm & bit and math.isinf(v)
+            for bit, v in ((TM_YAW, m.yaw), (TM_YAW_RATE, m.yaw_rate))
+        ):
+            why = "yaw: infinite"
+        yaw = None if tm & TM_YAW or why else fr.att_frd_to_paper(0.0, 0.0, m.yaw)[2]
+        yaw_rate = (
+            None if tm & TM_YAW_RATE or why else fr.rates_frd_to_paper(0.0, 0.0, m.yaw_rate)[2]
+        )
+        if why:
+            # refused whole (the previous setpoint stays; the stream's timing does not count it)
+            self.reject("setpoint_refused", m.get_type(), why)
+            if self.veh.sim.k - self._setpoint_warn_k >= 5000 or self._setpoint_warn_k < 0:
+                self._setpoint_warn_k = self.veh.sim.k
+                self.veh.say(V.SEV_WARNING, f"Setpoint refused: {why}")
+            return
         if yaw is not None and not math.isfinite(yaw):
             yaw = None
         if yaw_rate is not None and not math.isfinite(yaw_rate):
             yaw_rate = None
         self.veh.offboard_setpoint(pos, vel, acc, yaw, yaw_rate)
+
+    _setpoint_warn_k = -1
 
     # ---- signing -----------------------------------------------------------------------------
     def _setup_signing(self, lk: Link, m: Any) -> None:
@@ -1197,6 +1632,7 @@ class MavNode:
         if veh.armed:
             veh.say(V.SEV_WARNING, "SETUP_SIGNING refused: armed")
             veh.event("setup_signing_refused", reason="armed")
+            self.reject("signing_refused", "SETUP_SIGNING", "armed")
             return
         key = bytes(m.secret_key)
         if len(key) != 32:
@@ -1204,8 +1640,14 @@ class MavNode:
         if not any(key):
             key = None  # an all-zero key disables signing, as PX4
         for i, link in enumerate(self.links):
+            old = link.codec.mav.signing
             link.codec = Codec(self.sysid, COMPID, key, link_id=i)
             link.last_signing_stats = (0, 0, 0)
+            if key is not None:
+                # keep the replay window: a packet seen before the new setup stays rejected
+                new = link.codec.mav.signing
+                new.stream_timestamps = dict(getattr(old, "stream_timestamps", {}) or {})
+                new.timestamp = max(int(new.timestamp), int(getattr(old, "timestamp", 0) or 0))
         self.key = key
         veh.say(V.SEV_NOTICE, "Signing " + ("enabled" if key else "disabled"))
         veh.event("setup_signing", enabled=key is not None)
@@ -1218,13 +1660,16 @@ _GLOBAL_FRAMES = {0, 3, 5, 6, 10, 11}
 class _ItemInt:
     """A float MISSION_ITEM viewed as a MISSION_ITEM_INT: latitude and longitude in degrees
     become 1e-7 degrees (frames 0 and 3 map to their _INT variants 5 and 6); local positions
-    in metres become 1e-4 m, as MISSION_ITEM_INT encodes them."""
+    in metres become 1e-4 m, as MISSION_ITEM_INT encodes them. A non-finite coordinate stays
+    NaN (the mission is then refused as MAV_MISSION_ERROR, not rounded)."""
 
     def __init__(self, m: Any) -> None:
         self.__dict__.update({k: getattr(m, k) for k in m.get_fieldnames()})
         self.frame = {0: 5, 3: 6}.get(m.frame, m.frame)
         scale = 1e7 if m.frame in _GLOBAL_FRAMES else 1e4
-        self.x, self.y = round(m.x * scale), round(m.y * scale)
+        self.x, self.y = (
+            round(v * scale) if math.isfinite(v * scale) else math.nan for v in (m.x, m.y)
+        )
         self.seq = m.seq
 
 

@@ -24,7 +24,9 @@ peers live in wall time whatever the ``--speed`` factor.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import errno
 import gc
 import json
 import math
@@ -71,6 +73,25 @@ LANDED_DZ, LANDED_VZ = 0.03, 0.15
 LAND_UNDERSHOOT_M = 0.2
 #: default home when --home is not given: PX4 SITL's (Zurich) [deg, deg, m AMSL]
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+
+# ---- input limits (issue 8): what a command, mission or setpoint may ask of the airframe -------
+#: mission waypoints and offboard position setpoints stay within this horizontal distance of
+#: home [m] ...
+MAX_RANGE_M = 1000.0
+#: ... and at most this high above home [m] (takeoffs: at most TAKEOFF_MAX_M above the ground)
+MAX_ALT_M = 120.0
+TAKEOFF_MIN_M, TAKEOFF_MAX_M = 0.1, 50.0
+#: items of one mission at most (the minimum-snap solve and its check take about 60 ms at 200)
+MAX_MISSION_ITEMS = 200
+#: share of the airframe's maximum collective thrust (4 K_p omega_max^2 / m) a planned
+#: trajectory (takeoff, mission) or an offboard acceleration setpoint may ask for; the rest is
+#: the controller's margin
+THRUST_MARGIN = 0.9
+#: a feasibility check samples a trajectory every 10 ms, or coarser to stay within this many
+#: samples (a long, slow mission: its accelerations are small and smooth)
+MAX_CHECK_SAMPLES = 200_000
+#: fault segments one run may hold (active, future and ended; each injection adds one)
+MAX_FAULT_SEGMENTS = 256
 
 # ---- PX4 custom modes (DESIGN.md section 4): custom_mode = main << 16 | sub << 24 ---------------
 PX4_MAIN_POSCTL, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD = 3, 4, 6
@@ -546,13 +567,50 @@ STATE_LOG_MAGIC = b"QFTCSTATE1\n"
 STATE_EXTRA = (("k", 1), ("wall_unix", 1), ("armed", 1), ("custom_mode", 1))
 
 
+def write_block(fh: Any, data: bytes) -> None:
+    """Write ``data`` whole to an unbuffered binary file, or not at all: after a failed or short
+    write (ENOSPC, EIO, ...) the file is cut back to where the block began and the OSError is
+    raised, so a log never holds half a record (a state-log row, a tlog record, a JSON line)."""
+    if not data:
+        return
+    pos = fh.tell()
+    view = memoryview(data)
+    done = 0
+    try:
+        while done < len(view):
+            n = fh.write(view[done:])
+            if not n:
+                raise OSError(errno.EIO, "write made no progress", getattr(fh, "name", None))
+            done += n
+    except OSError:
+        with contextlib.suppress(OSError, ValueError):
+            fh.truncate(pos)
+            fh.seek(pos)
+        raise
+
+
+def open_log(path: Path, mode: str) -> Any:
+    """Open a log file unbuffered in binary ``mode`` ("wb" or "ab"), for :func:`write_block`."""
+    return open(path, mode, buffering=0)
+
+
 class FileWriter:
     """Writes byte blocks to files from a background thread, so that a slow disk never stalls
-    the 1 kHz loop (file writes release the GIL). ``put(fh, data)`` queues a write followed by
-    ``fh.flush()``; ``close()`` drains the queue and joins the thread."""
+    the 1 kHz loop (file writes release the GIL). ``put(fh, data)`` queues a block;
+    ``close()`` drains the queue and joins the thread.
+
+    A failing write (a full disk, an I/O error) never stops the thread or the loop: the block is
+    dropped whole (:func:`write_block`) and ``(file name, OSError or None)`` goes to
+    :attr:`errors` the first time a file fails and the first time it works again; the loop
+    reports them (:meth:`Vehicle.check_log_errors`). ``failed_blocks`` / ``failed_bytes`` count
+    what was lost."""
 
     def __init__(self) -> None:
         self._q: queue.SimpleQueue[tuple[Any, bytes] | None] = queue.SimpleQueue()
+        self.errors: queue.SimpleQueue[tuple[str, OSError | None]] = queue.SimpleQueue()
+        self.failed_blocks = 0
+        self.failed_bytes = 0
+        self._failing: set[str] = set()
         self._t = threading.Thread(target=self._work, name="qftc-log-writer", daemon=True)
         self._t.start()
 
@@ -562,15 +620,24 @@ class FileWriter:
             if item is None:
                 return
             fh, data = item
+            name = str(getattr(fh, "name", "?"))
             try:
-                if data:
-                    fh.write(data)
-                fh.flush()
-            except (OSError, ValueError):
-                pass  # a closed or failing file: the loop must go on
+                write_block(fh, data)
+            except (OSError, ValueError) as e:  # a closed or failing file: the loop goes on
+                self.failed_blocks += 1
+                self.failed_bytes += len(data)
+                if name not in self._failing:
+                    self._failing.add(name)
+                    err = e if isinstance(e, OSError) else OSError(errno.EBADF, str(e), name)
+                    self.errors.put((name, err))
+            else:
+                if name in self._failing:
+                    self._failing.discard(name)
+                    self.errors.put((name, None))
 
     def put(self, fh: Any, data: bytes) -> None:
-        self._q.put((fh, data))
+        if data:
+            self._q.put((fh, data))
 
     def close(self) -> None:
         if self._t.is_alive():
@@ -600,9 +667,12 @@ class StateLog:
         self.width = sum(w for _, w in fields)
         hdr = {**header, "fields": fields, "width": self.width, "dtype": "<f8"}
         blob = json.dumps(hdr).encode()
-        self.fh = open(path, "wb")
-        self.fh.write(STATE_LOG_MAGIC + struct.pack("<I", len(blob)) + blob)
-        self.fh.flush()
+        self.fh = open_log(path, "wb")
+        try:
+            write_block(self.fh, STATE_LOG_MAGIC + struct.pack("<I", len(blob)) + blob)
+        except OSError:
+            self.fh.close()
+            raise
         self.buf = np.empty((4096, self.width))
         self.n = 0
 
@@ -619,14 +689,16 @@ class StateLog:
         if self.writer is not None:
             self.writer.put(self.fh, data)
         else:
-            self.fh.write(data)
-            self.fh.flush()
+            write_block(self.fh, data)  # raises OSError (the rows are dropped whole)
 
     def close(self) -> None:
-        """Write what is left synchronously (call after the writer thread was closed)."""
+        """Write what is left synchronously (call after the writer thread was closed); the file
+        is closed even when that write fails (the OSError is raised after)."""
         self.writer = None
-        self.flush()
-        self.fh.close()
+        try:
+            self.flush()
+        finally:
+            self.fh.close()
 
 
 def read_state_log(path: str | Path) -> dict[str, np.ndarray]:
@@ -743,6 +815,9 @@ class Vehicle:
         self.state_log: StateLog | None = None
         self._last_flush = time.perf_counter()
         self.writer: FileWriter | None = None
+        #: log files that failed to write: name -> failures (reported once each, see _log_error)
+        self.log_errors: dict[str, int] = {}
+        self._log_failing: set[str] = set()
         if cfg.log_dir is not None:
             self.writer = FileWriter()
             d = Path(cfg.log_dir)
@@ -757,7 +832,7 @@ class Vehicle:
                     "speed": cfg.speed,
                 },
             )
-            self._event_fh = open(d / "events.jsonl", "a", encoding="utf-8")
+            self._event_fh = open_log(d / "events.jsonl", "ab")
         self.node: Any = None  # set by attach_node
         self.stop_event = threading.Event()
         self.event("start", scenario=sc.name, seed=seed, speed=cfg.speed, scripted=self.scripted)
@@ -845,8 +920,62 @@ class Vehicle:
         """Append one record to ``events.jsonl`` (flushed at once) when logging."""
         if self._event_fh is not None:
             rec = {"t_sim": round(self.t, 6), "wall_unix": time.time(), "event": name, **fields}
-            self._event_fh.write(json.dumps(rec, default=str) + "\n")
-            self._event_fh.flush()
+            line = (json.dumps(rec, default=str) + "\n").encode()
+            try:
+                write_block(self._event_fh, line)  # unbuffered: on disk at once, whole or not
+            except (OSError, ValueError) as e:
+                self._log_error(str(self._event_fh.name), e)
+            else:
+                if self._log_failing:
+                    self._log_ok(str(self._event_fh.name))
+
+    def _log_error(self, fname: str, err: BaseException) -> None:
+        """A log write failed (full disk, I/O error): never fatal. The first failure of each
+        file is said (STATUSTEXT), printed to stderr and recorded in events.jsonl (when that
+        file still works); later ones are only counted in :attr:`log_errors`."""
+        import sys
+
+        name = Path(fname).name
+        self.log_errors[name] = self.log_errors.get(name, 0) + 1
+        if name in self._log_failing:
+            return
+        self._log_failing.add(name)
+        why = getattr(err, "strerror", None) or str(err)
+        print(
+            f"quadftc vehicle: warning: cannot write {fname}: {why}; flying on without it "
+            f"(t = {self.t:.3f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+        self.say(SEV_WARNING, f"Log write failed: {name}: {why}")
+        self.event("log_error", file=fname, error=why, errno=getattr(err, "errno", None))
+
+    def _log_ok(self, fname: str) -> None:
+        """A log that failed is written again (space was freed)."""
+        import sys
+
+        name = Path(fname).name
+        if name not in self._log_failing:
+            return
+        self._log_failing.discard(name)
+        print(f"quadftc vehicle: {fname} is written again", file=sys.stderr, flush=True)
+        self.say(SEV_NOTICE, f"Log writing resumed: {name}")
+        self.event("log_resumed", file=fname, failures=self.log_errors.get(name, 0))
+
+    def check_log_errors(self) -> None:
+        """Report what the writer thread found (called from the loop, a few times a second)."""
+        w = self.writer
+        if w is None:
+            return
+        while True:
+            try:
+                fname, err = w.errors.get_nowait()
+            except queue.Empty:
+                return
+            if err is None:
+                self._log_ok(fname)
+            else:
+                self._log_error(fname, err)
 
     def say(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT (and log it)."""
@@ -1010,8 +1139,11 @@ class Vehicle:
         if not self.armed:
             return RESULT_DENIED, "Takeoff denied: disarmed"
         h = self.params["MIS_TAKEOFF_ALT"] if alt_m is None else float(alt_m)
-        if not 0.1 <= h <= 50.0:
-            return RESULT_DENIED, f"Takeoff denied: altitude {h:g} m"
+        if not TAKEOFF_MIN_M <= h <= TAKEOFF_MAX_M:
+            return (
+                RESULT_DENIED,
+                f"Takeoff denied: altitude {h:g} m outside [{TAKEOFF_MIN_M:g}, {TAKEOFF_MAX_M:g}]",
+            )
         p = tuple(self.ref_row[0:3])
         gz = self.sim.ground_z[0]
         target = (p[0], p[1], (0.0 if not math.isfinite(gz) else gz) + h)
@@ -1020,8 +1152,12 @@ class Vehicle:
             self._switch(MODE_LOITER, "at takeoff altitude")
             return RESULT_ACCEPTED, ""
         T = max(1.0, 2.461 * D / self.params["MPC_Z_VEL_MAX_UP"])
+        yaw = ConstantYaw(float(self.ref_row[15]))
+        why = self.infeasible(Trajectory(Line(p, target, T, 0.0), yaw), T)
+        if why:
+            return RESULT_DENIED, f"Takeoff denied: {why}"
         t0 = self.t
-        self._fly(Trajectory(Line(p, target, T, t0), ConstantYaw(float(self.ref_row[15]))), t0 + T)
+        self._fly(Trajectory(Line(p, target, T, t0), yaw), t0 + T)
         self._switch(MODE_TAKEOFF)
         return RESULT_ACCEPTED, ""
 
@@ -1057,25 +1193,87 @@ class Vehicle:
         if len(seq) < 2:
             return RESULT_DENIED, "Mission denied: already at the waypoints"
         t0 = self.t
+        yaw = ConstantYaw(float(self.ref_row[15]))
         try:
-            path = Waypoints.from_speed(np.array(seq), self.params["MPC_XY_CRUISE"], t0)
-            traj = Trajectory(path, ConstantYaw(float(self.ref_row[15])))
-            af = self.scenario.airframe
-            rep = check_limits(
-                traj,
-                path.t_final,
-                self.params["QFTC_MAX_TILT"],
-                0.9 * 4 * af.K_p * af.omega_max**2 / af.m,
-                dt=0.01,
-            )
+            # checked from t = 0 (check_limits samples [0, t_end]), then flown from now
+            path = Waypoints.from_speed(np.array(seq), self.params["MPC_XY_CRUISE"], 0.0)
+            why = self.infeasible(Trajectory(path, yaw), path.t_final)
+            if why:
+                return RESULT_DENIED, f"Mission denied: infeasible: {why}"[:200]
+            path = Waypoints(path.points, path.times + t0)
+            traj = Trajectory(path, yaw)
         except (ConfigError, ValueError) as e:
             return RESULT_DENIED, f"Mission denied: {e}"[:200]
-        if not rep.ok:
-            return RESULT_DENIED, "Mission denied: infeasible (tilt/thrust)"
         self._fly(traj, path.t_final)
         self._traj_seq_times = list(path.times[1:])
         self.mission_current = 0
         return RESULT_ACCEPTED, ""
+
+    # ---- input limits (issue 8) -------------------------------------------------------------
+    @property
+    def max_thrust_accel(self) -> float:
+        """Specific thrust a trajectory or setpoint may ask for: THRUST_MARGIN times the
+        airframe's 4 K_p omega_max^2 / m [m/s^2] (32.9 m/s^2 for the Draganfly IV)."""
+        af = self.scenario.airframe
+        return THRUST_MARGIN * 4.0 * af.K_p * af.omega_max**2 / af.m
+
+    def infeasible(self, traj: Trajectory, t_end: float) -> str:
+        """Why the airframe cannot fly ``traj`` over [0, t_end] [s] ("" if it can): the tilt of
+        the thrust vector over QFTC_MAX_TILT [rad], the specific thrust over
+        :attr:`max_thrust_accel`, or a descent faster than free fall (rotors cannot pull)."""
+        dt = max(0.01, t_end / MAX_CHECK_SAMPLES)
+        g = self.scenario.airframe.g
+        rep = check_limits(
+            traj, t_end, self.params["QFTC_MAX_TILT"], self.max_thrust_accel, dt=dt, g=g
+        )
+        return "; ".join(rep.reasons)
+
+    def check_position(self, p: Any, what: str) -> str:
+        """Why a target position (paper frame [m]; NaN components are not given) is out of
+        bounds ("" if it is not): further than MAX_RANGE_M from home horizontally or higher
+        than MAX_ALT_M above it. Components that are +-inf are refused."""
+        x, y, z = (float(v) for v in p)
+        if any(math.isinf(v) for v in (x, y, z)):
+            return f"{what}: infinite coordinate"
+        hx, hy, hz = self.home_paper
+        if math.isfinite(x) and math.isfinite(y):
+            d = math.hypot(x - hx, y - hy)
+            if d > MAX_RANGE_M:
+                return f"{what}: {d:.0f} m from home (limit {MAX_RANGE_M:g} m)"
+        if math.isfinite(z) and z - hz > MAX_ALT_M:
+            return f"{what}: {z - hz:.0f} m above home (limit {MAX_ALT_M:g} m)"
+        return ""
+
+    def check_setpoint(self, position: Any, velocity: Any, acceleration: Any) -> str:
+        """Why an offboard setpoint is refused ("" if it is not): an infinite component, a
+        position out of bounds (:meth:`check_position`), or an acceleration the airframe cannot
+        produce (thrust over :attr:`max_thrust_accel`, tilt over QFTC_MAX_TILT, or a downward
+        acceleration of g or more). NaN / None components are "not controlled"."""
+        if position is not None:
+            why = self.check_position(position, "position")
+            if why:
+                return why
+        for name, v in (("velocity", velocity), ("acceleration", acceleration)):
+            if v is not None and np.isinf(np.asarray(v, dtype=float)).any():
+                return f"{name}: infinite component"
+        if acceleration is not None:
+            a = np.nan_to_num(np.asarray(acceleration, dtype=float), nan=0.0)
+            f = a + np.array([0.0, 0.0, self.scenario.airframe.g])
+            thrust = float(np.linalg.norm(f))
+            tilt = math.atan2(math.hypot(f[0], f[1]), f[2])
+            if f[2] <= 0.0:
+                return f"acceleration: {a[2]:.2f} m/s^2 down needs the rotors to pull"
+            if thrust > self.max_thrust_accel:
+                return (
+                    f"acceleration: needs {thrust:.1f} m/s^2 thrust "
+                    f"(limit {self.max_thrust_accel:.1f})"
+                )
+            if tilt > self.params["QFTC_MAX_TILT"]:
+                return (
+                    f"acceleration: needs {tilt:.2f} rad tilt "
+                    f"(limit QFTC_MAX_TILT {self.params['QFTC_MAX_TILT']:.2f})"
+                )
+        return ""
 
     # ---- offboard ----------------------------------------------------------------------------
     def offboard_setpoint(
@@ -1107,7 +1305,15 @@ class Vehicle:
 
     # ---- faults ------------------------------------------------------------------------------
     def inject_fault(self, seg: FaultSegment) -> int:
-        """Inject a validated segment (raises ConfigError on overlapping replacing faults)."""
+        """Inject a validated segment (raises ConfigError on overlapping replacing faults or
+        when the run already holds MAX_FAULT_SEGMENTS segments)."""
+        if self.sim.faults[0].n >= MAX_FAULT_SEGMENTS:
+            raise ConfigError(
+                "injection",
+                "faults",
+                f"already {MAX_FAULT_SEGMENTS} segments in this run",
+                "fewer injections (restart the vehicle)",
+            )
         check_overlaps([*self.sim.faults[0].segments, seg], "injection")
         i = self.sim.inject_fault(seg)
         self.say(SEV_WARNING, f"Fault #{i} {seg.channel} {seg.describe()} at {seg.start_s:.3f}s")
@@ -1131,6 +1337,8 @@ class Vehicle:
                 sim.ctrl_p[0, slot] = value
             self._pending_ctrl.clear()
         row = self._next_ref()
+        if row is not None and not np.isfinite(row).all():
+            row = self._nonfinite_reference(row)  # never fed to the controller
         if row is None:
             sim.advance(1)
         else:
@@ -1152,6 +1360,10 @@ class Vehicle:
         sim, k = self.sim, self.sim.k
         if sim.div_k[0] >= 0 or not np.isfinite(sim.x[0]).all():
             self._diverged()
+            return
+        what = self._nonfinite_loop()
+        if what:
+            self._diverged(what)
             return
         if self.mode == MODE_TAKEOFF and k >= self._traj_end_k:
             self._hold_at(tuple(self.ref_row[0:3]), float(self.ref_row[15]))
@@ -1191,11 +1403,46 @@ class Vehicle:
                 self.active_fault_ids = act
                 self.fault_status_changed = True
 
-    def _diverged(self) -> None:
+    def _nonfinite_loop(self) -> str:
+        """Which of the loop's signals after this step is not finite ("" when all are): the
+        observer's estimate and state, the commanded and applied inputs (the log row)."""
+        sim = self.sim
+        if not (np.isfinite(sim.est[0]).all() and np.isfinite(sim.obs_state[0]).all()):
+            return "non-finite estimate"
+        row = self.last_row
+        if not np.isfinite(row[K.LOG_SLICES["u_cmd"].start : K.LOG_SLICES["u"].stop]).all():
+            return "non-finite control input"
+        return ""
+
+    def _nonfinite_reference(self, row: np.ndarray) -> np.ndarray:
+        """A non-finite reference row: the failsafe holds where the vehicle is (AUTO.LOITER;
+        armed stays armed: nothing non-finite reached the controller) and says so. Returns the
+        hold row to step with instead."""
+        bad = [i for i in range(row.shape[0]) if not math.isfinite(row[i])]
+        self.say(SEV_CRITICAL, f"FAILSAFE: non-finite reference at t={self.t:.3f}s, holding")
+        self.event(
+            "failsafe",
+            kind="non_finite",
+            what="non-finite reference",
+            mode=self.mode,
+            columns=bad,
+            ref=[float(v) for v in row],
+        )
+        self.failsafe = "non-finite reference"
+        self.scripted = False
+        self._hold_at(self._state_pos(), float(self.sim.x[0, 4]))
+        if self.mode not in (MODE_LOITER, MODE_POSCTL):
+            self._switch(MODE_LOITER, "non-finite reference")
+        return self._hold_row
+
+    def _diverged(self, what: str | None = None) -> None:
+        """The divergence failsafe: motors off, AUTO.LOITER. ``what``: a non-finite signal
+        (:meth:`_nonfinite_loop`), else a non-finite or diverging state."""
         sim = self.sim
         x = sim.x[0]
         finite = bool(np.isfinite(x).all())
-        what = "non-finite state" if not finite else "diverging state"
+        if what is None:
+            what = "non-finite state" if not finite else "diverging state"
         if self.armed or self.failsafe is None:
             self.say(SEV_EMERGENCY, f"FAILSAFE: {what} at t={self.t:.3f}s, motors off")
             self.event(
@@ -1210,8 +1457,14 @@ class Vehicle:
             xy = [v if math.isfinite(v) else 0.0 for v in (x[6], x[8])]
             x[:] = 0.0
             x[6], x[8] = xy
-            sim.obs_state[0] = 0.0
+        est_ok = bool(np.isfinite(sim.est[0]).all() and np.isfinite(sim.obs_state[0]).all())
+        if not finite or what != "diverging state" or not est_ok:
+            sim.obs_state[0] = 0.0  # the observer restarts from the next measurement
             sim.est[0] = 0.0
+        if not np.isfinite(sim.u_prev[0]).all():
+            sim.u_prev[0] = 0.0
+        if not math.isfinite(sim.om_prev[0]):
+            sim.om_prev[0] = 0.0
         sim.armed[0] = False
         if not math.isfinite(sim.ground_z[0]):
             sim.ground_z[0] = 0.0
@@ -1263,6 +1516,14 @@ class Vehicle:
     def attach_node(self, node: Any) -> None:
         self.node = node
 
+    #: the tick at which a run started by a run reset ends (firmware_sim/reset.py); None: no end
+    run_end_k: int | None = None
+
+    def _end_run(self) -> None:
+        """A reset run reached its end tick or a divergence failsafe: hold, serving the link
+        without ticks, until MISSION_START after the next reset (firmware_sim/reset.py)."""
+        self.node.run_reset.end_run()
+
     def run(self) -> None:
         """Run until :attr:`stop_event` is set (or ``max_sim_s``). Paced by absolute deadlines."""
         speed = self.cfg.speed
@@ -1313,6 +1574,9 @@ class Vehicle:
             n += 1
             if period and perf() > t0 + n * period:
                 stats.overruns += 1
+            if self.run_end_k is not None and (self.sim.k >= self.run_end_k or self.failsafe):
+                self._end_run()  # a reset run's end (firmware_sim/reset.py): hold until the next
+                t0, n = perf(), 0
             if self.sim.k % 100 == 0:
                 self._periodic(next_summary)
                 if perf() >= next_summary:
@@ -1365,26 +1629,59 @@ class Vehicle:
             )
         if self.state_log is not None and now - self._last_flush >= FLUSH_PERIOD_S:
             self.flush()
+            self.check_log_errors()
 
     def flush(self) -> None:
+        """Write the state log's buffered rows and hand the tlog's to the writer thread. A
+        failing write (full disk, I/O error) is reported (:meth:`_log_error`), never raised:
+        those rows are lost whole and the loop flies on."""
         self._last_flush = time.perf_counter()
         if self.state_log is not None:
-            self.state_log.flush()
+            try:
+                self.state_log.flush()
+            except (OSError, ValueError) as e:
+                self._log_error(str(self.state_log.path), e)
+            else:
+                if self._log_failing:
+                    self._log_ok(str(self.state_log.path))
         if self.node is not None:
-            self.node.flush()
+            try:
+                self.node.flush()
+            except (OSError, ValueError) as e:
+                self._log_error("vehicle.tlog", e)
 
     def close(self) -> None:
         """Flush and close logs and sockets (idempotent)."""
         summary = self.stats.summary(self.sim.k, self.dt)
-        self.event("stop", t_sim=self.t, **summary)
+        # the final state, to check the state log's last row against: k (ticks stepped: the
+        # last row's k), the last logged row's x (the state at the start of the last tick: its
+        # t column is (k - 1) dt) and x (the state after it, which no row holds)
+        self.event(
+            "stop",
+            t_sim=self.t,
+            k=self.sim.k,
+            last_row_x=[float(v) for v in self.last_row[K.LOG_SLICES["x"]]],
+            x=[float(v) for v in self.sim.x[0]],
+            armed=self.armed,
+            mode=self.mode,
+            log_errors=dict(self.log_errors),
+            **summary,
+        )
         if self.writer is not None:
             self.writer.close()  # drains queued blocks
+            self.check_log_errors()
             self.writer = None
         if self.node is not None:
-            self.node.close()
+            try:
+                self.node.close()  # closes every link even when its tlog write fails
+            except OSError as e:
+                self._log_error("vehicle.tlog", e)
             self.node = None
         if self.state_log is not None:
-            self.state_log.close()
+            try:
+                self.state_log.close()
+            except OSError as e:
+                self._log_error(str(self.state_log.path), e)
             self.state_log = None
         if self._event_fh is not None:
             self._event_fh.close()
@@ -1490,9 +1787,45 @@ def config_from_args(args: Any) -> VehicleConfig:
     )
 
 
+#: the start-up write test of the log folder [bytes]: a folder with less room fails at once
+LOG_PROBE_BYTES = 64 * 1024
+
+
+def check_log_dir(d: Path, bytes_per_s: float = 0.0) -> str:
+    """Check at start that the log folder ``d`` can be written: create it (and its parents),
+    write and sync :data:`LOG_PROBE_BYTES` to a probe file and remove it. Raises OSError with
+    a message naming the folder when it cannot be written (not a folder, no permission, read-only
+    or full disk). Returns a warning ("" if none) when the free space holds less than a minute
+    of logs at ``bytes_per_s``."""
+    import os
+
+    d = Path(d)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".qftc-write-test-{os.getpid()}"
+        try:
+            with open(probe, "wb", buffering=0) as fh:
+                write_block(fh, b"\0" * LOG_PROBE_BYTES)
+                os.fsync(fh.fileno())
+        finally:
+            with contextlib.suppress(OSError):
+                probe.unlink()
+        st = os.statvfs(d)
+    except OSError as e:
+        why = e.strerror or str(e)
+        raise OSError(e.errno, f"cannot write the log folder {d}: {why}") from e
+    free = st.f_bavail * st.f_frsize
+    if bytes_per_s > 0 and free < 60.0 * bytes_per_s:
+        return (
+            f"log folder {d}: only {free / 1e6:.1f} MB free, about {free / bytes_per_s:.0f} s "
+            "of logs; writes that fail later are reported and skipped"
+        )
+    return ""
+
+
 def run(args: Any) -> int:
     """Run ``quadftc vehicle`` until SIGINT/SIGTERM. Returns the exit code (0, or 2 for bad
-    input)."""
+    input, an unwritable log folder or ports that cannot be bound)."""
     import signal
     import sys
 
@@ -1503,7 +1836,26 @@ def run(args: Any) -> int:
     except (ValueError, OSError, ConfigError) as e:
         print(f"quadftc vehicle: {e}", file=sys.stderr)
         return 2
-    veh = Vehicle(cfg)
+    low_space = ""
+    if cfg.log_dir is not None:
+        # state.bin alone: (LOG_WIDTH + 4) float64 per 1 ms tick, times the speed factor
+        # (--speed max: about 10x on a typical machine) [bytes/s of wall time]
+        rate = (K.LOG_WIDTH + len(STATE_EXTRA)) * 8 * 1000.0 * (cfg.speed or 10.0)
+        try:
+            low_space = check_log_dir(cfg.log_dir, rate)
+        except OSError as e:
+            print(f"quadftc vehicle: {e.strerror or e}", file=sys.stderr)
+            return 2
+    try:
+        veh = Vehicle(cfg)
+    except OSError as e:  # a log file that cannot be created or written (after the probe)
+        where = f"the log folder {cfg.log_dir}" if cfg.log_dir is not None else "start"
+        print(f"quadftc vehicle: cannot write {where}: {e}", file=sys.stderr)
+        return 2
+    if low_space:
+        print(f"quadftc vehicle: warning: {low_space}", file=sys.stderr, flush=True)
+        veh.say(SEV_WARNING, "Low disk space for logs")
+        veh.event("log_low_space", message=low_space)
 
     def stop(_sig: int, _frm: Any) -> None:
         veh.stop_event.set()

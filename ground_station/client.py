@@ -1460,6 +1460,144 @@ class Vehicle:
             raise FaultRejected(int(ack.result), reason.rstrip("\x00"))
         return int(ack.segment_id)
 
+    # ---- run resets (firmware_sim/reset.py) -------------------------------------------------
+    def reset_run(
+        self,
+        scenario: str | bytes,
+        seed: int | None = None,
+        run_s: float | None = None,
+        *,
+        timeout: float = 60.0,
+        wait: bool = False,
+    ) -> dict[str, Any]:
+        """Reset a vehicle started with ``--scripted --start-paused`` for a new run: upload the
+        scenario document (TOML text) with QFTC_SCENARIO_CHUNK, then MAV_CMD_QFTC_RUN_RESET
+        with the seed (None: the document's), the run length ``run_s`` [s of simulation time]
+        (None: no end) and the document's length and CRC-32. The vehicle then holds at t = 0
+        until MISSION_START (``command(300)``).
+
+        An incomplete upload (FAILED) is sent again, up to three times. With ``wait`` a vehicle
+        still flying a reset run (TEMPORARILY_REJECTED) is waited for until its run ends, then
+        asked again; every wait ends within ``timeout`` [s]. Returns :meth:`run_status` of the
+        new run. Raises CommandRejected (result and the vehicle's reason: e.g. a document key,
+        or UNSUPPORTED from a vehicle without ``--scripted``), CommandTimeout, ValueError for a
+        seed outside 0 .. 2^32 - 1 or an empty document.
+        """
+        import secrets as _secrets
+        import zlib
+
+        # the protocol as the dialect defines it (link/dialect/quadftc.xml)
+        cmd_reset = int(mav.MAV_CMD_QFTC_RUN_RESET)
+        chunk_cls = mav.MAVLink_qftc_scenario_chunk_message
+        names = chunk_cls.ordered_fieldnames
+        chunk_bytes = dict(zip(names, chunk_cls.array_lengths, strict=True))["data"]
+        max_chunks = 1024  # the vehicle's limit (QFTC_SCENARIO_CHUNK.count)
+        data = scenario.encode("utf-8") if isinstance(scenario, str) else bytes(scenario)
+        count = -(-len(data) // chunk_bytes)
+        if not 1 <= count <= max_chunks:
+            raise ValueError(f"scenario document of {len(data)} bytes: expected 1 .. "
+                             f"{max_chunks * chunk_bytes}")  # fmt: skip
+        if seed is None:
+            lo = hi = math.nan  # the document's own seed
+        elif isinstance(seed, int) and 0 <= seed <= 0xFFFFFFFF:
+            lo, hi = float(seed & 0xFFFF), float(seed >> 16)  # float32 is exact to 2^24
+        else:
+            raise ValueError(f"seed {seed!r}: a run reset carries seeds 0 .. 2^32 - 1")
+        crc = zlib.crc32(data)
+        run = 0.0 if run_s is None else float(run_s)
+        if not (math.isfinite(run) and run >= 0):
+            raise ValueError(f"run_s {run_s!r}: expected a time >= 0 [s] or None")
+        end = time.monotonic() + timeout
+        sent_for = -1
+        failures = 0
+        tid = 0
+        while True:
+            if sent_for != failures:  # (again) a new transfer: every chunk
+                tid = _secrets.randbelow(65535) + 1
+                for i in range(count):
+                    chunk = data[i * chunk_bytes : (i + 1) * chunk_bytes]
+                    self._send(
+                        mav.MAVLink_qftc_scenario_chunk_message(
+                            self.sysid, 1, tid, i, count, len(chunk),
+                            list(chunk.ljust(chunk_bytes, b"\0")),
+                        )
+                    )  # fmt: skip
+                    if i % 32 == 31:
+                        time.sleep(0.005)  # a big upload: spread over the vehicle's polls
+                sent_for = failures
+            q = self.subscribe("QFTC_RUN_STATUS")
+            try:
+                left = max(end - time.monotonic(), 0.1)
+                ack = self.command(
+                    cmd_reset, tid, lo, hi, len(data), crc & 0xFFFF, crc >> 16, run,
+                    timeout=left, name="QFTC_RUN_RESET", check=False,
+                )  # fmt: skip
+                st = None
+                with contextlib.suppress(queue.Empty):
+                    st = q.get(timeout=max(min(2.0, end - time.monotonic()), 0.1))
+            finally:
+                self.unsubscribe(q)
+            res = int(ack.result)
+            time.sleep(0.02)  # the vehicle's reason (a STATUSTEXT) comes with the ACK
+            now = time.monotonic()
+            text = next(
+                (t for at, _sev, t in reversed(list(self.statustexts))
+                 if now - at < 2.0 and t.startswith("Run reset")),
+                "",
+            )  # fmt: skip
+            if res == 0:
+                if st is None or int(st.transfer_id) != tid:
+                    st = self.wait_message(
+                        "QFTC_RUN_STATUS", lambda m, want=tid: int(m.transfer_id) == want,
+                        timeout=max(end - time.monotonic(), 0.1), newer=False,
+                    )  # fmt: skip
+                return self.run_status(st)
+            text = text or self._recent_warning()
+            if res == 4 and failures < 2 and time.monotonic() < end:  # FAILED: upload again
+                failures += 1
+                continue
+            if res == 1 and wait and st is not None and int(st.run_end_usec) > 0:
+                try:  # TEMPORARILY_REJECTED: a reset run flies; ask again once it ended
+                    self.wait_run_end(None, timeout=max(end - time.monotonic(), 0.0))
+                except TimeoutError:
+                    raise CommandRejected("QFTC_RUN_RESET", res, text) from None
+                continue
+            raise CommandRejected("QFTC_RUN_RESET", res, text)
+
+    def run_status(self, m: Any = None) -> dict[str, Any] | None:
+        """The vehicle's run (QFTC_RUN_STATUS, the latest or ``m``): ``{"time_s", "run_end_s"
+        (None: no end), "diverged_s" (None: none), "seed", "transfer_id", "run", "faults",
+        "state"}`` with state one of ``none``, ``paused``, ``flying``, ``ended``,
+        ``diverged``; None before any."""
+        if m is None:
+            m = self.latest("QFTC_RUN_STATUS")
+            if m is None:
+                return None
+        states = ("none", "paused", "flying", "ended", "diverged")
+        st = int(m.state)
+        return {
+            "time_s": m.time_usec * 1e-6,
+            "run_end_s": m.run_end_usec * 1e-6 if m.run_end_usec else None,
+            "diverged_s": m.diverged_usec * 1e-6 if m.diverged_usec else None,
+            "seed": int(m.seed),
+            "transfer_id": int(m.transfer_id),
+            "run": int(m.run),
+            "faults": int(m.faults),
+            "state": states[st] if 0 <= st < len(states) else str(st),
+        }
+
+    def wait_run_end(self, transfer_id: int | None, timeout: float = 60.0) -> dict[str, Any]:
+        """Wait until the run started by reset ``transfer_id`` (None: any run) has ended or
+        diverged (QFTC_RUN_STATUS, repeated every second while the vehicle holds); returns
+        :meth:`run_status`. Raises TimeoutError."""
+
+        def done(m: Any) -> bool:
+            ok = transfer_id is None or int(m.transfer_id) == int(transfer_id)
+            return ok and int(m.state) in (3, 4)
+
+        m = self.wait_message("QFTC_RUN_STATUS", done, timeout=timeout, newer=False)
+        return self.run_status(m)  # type: ignore[return-value]
+
     # ---- parameters ------------------------------------------------------------------------
     def params(self, timeout: float = 10.0) -> dict[str, float | int]:
         """Every parameter (PARAM_REQUEST_LIST; missing indices are re-read one by one).

@@ -102,14 +102,14 @@ def _reliable_ids() -> frozenset[int]:
             or msg.startswith(("PARAM_", "MISSION_"))
         ) and msg not in ("MISSION_CURRENT", "MISSION_ITEM_REACHED"):
             ids.add(int(getattr(mav, name)))
-    for msg in ("QFTC_FAULT_INJECT", "QFTC_FAULT_CLEAR", "QFTC_FAULT_ACK"):
+    for msg in ("QFTC_FAULT_INJECT", "QFTC_FAULT_CLEAR", "QFTC_FAULT_ACK", "QFTC_SCENARIO_CHUNK"):
         ids.add(MSG_IDS[msg])
     return frozenset(ids)
 
 
 #: MAVLink message ids sent with ``reliable=True``: COMMAND_LONG/INT/ACK/CANCEL, SET_MODE,
 #: PARAM_*, MISSION_* (except the periodic MISSION_CURRENT and MISSION_ITEM_REACHED status),
-#: QFTC_FAULT_INJECT/CLEAR/ACK and SETUP_SIGNING.
+#: QFTC_FAULT_INJECT/CLEAR/ACK, QFTC_SCENARIO_CHUNK (a run reset's upload) and SETUP_SIGNING.
 RELIABLE_MSG_IDS: frozenset[int] = _reliable_ids()
 
 

@@ -101,6 +101,13 @@ class UdpEndpoint:
         """True once the remote was taken from a received datagram."""
         return self._learned
 
+    def learn(self, addr: Addr) -> None:
+        """Make ``addr`` the remote, as a learned partner (for callers that decide themselves
+        which datagrams may move the link, e.g. only those holding a valid message: then a
+        flood of junk from another port cannot redirect the replies)."""
+        self._remote = (_host(addr[0]), int(addr[1]))
+        self._learned = True
+
     @property
     def closed(self) -> bool:
         """True after :meth:`close`."""

@@ -34,6 +34,8 @@ EXPECTED = {
     "QFTC_FAULT_STATUS": 54005,
     "QFTC_CONTROLLER_STATE": 54006,
     "QFTC_LOOP_STATS": 54007,
+    "QFTC_SCENARIO_CHUNK": 54008,
+    "QFTC_RUN_STATUS": 54009,
 }
 
 
@@ -128,7 +130,7 @@ def test_two_processes_generating_at_once(tmp_path):
         assert p.returncode == 0, err.decode()
     paths = {o.decode().split()[0] for o, _ in outs}
     assert len(paths) == 1
-    assert {o.decode().split()[1] for o, _ in outs} == {"8"}
+    assert {o.decode().split()[1] for o, _ in outs} == {str(len(EXPECTED))}
     entries = list((tmp_path / "cache" / "mavlink").iterdir())
     assert [e.name for e in entries] == [lm.dialect_hash()]  # no temporary leftovers
 

@@ -341,7 +341,7 @@ def test_reliability_classification():
         "SETUP_SIGNING",
     ):
         assert is_reliable(getattr(mav, f"MAVLINK_MSG_ID_{name}")), name
-    for name in ("QFTC_FAULT_INJECT", "QFTC_FAULT_CLEAR", "QFTC_FAULT_ACK"):
+    for name in ("QFTC_FAULT_INJECT", "QFTC_FAULT_CLEAR", "QFTC_FAULT_ACK", "QFTC_SCENARIO_CHUNK"):
         assert is_reliable(MSG_IDS[name]), name
     for name in ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "MISSION_CURRENT"):
         assert not is_reliable(getattr(mav, f"MAVLINK_MSG_ID_{name}")), name

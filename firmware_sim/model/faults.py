@@ -56,6 +56,13 @@ SENSOR_CHANNELS = ("fs1", "fs2", "fs3", "fs4", "fs5", "fs6")
 FA_INPUT_INDEX = np.array([1, 2, 3, 0])
 UNITS = ("acceleration", "input")
 NEVER = 2.0**60  # "no end" as a tick count
+#: largest |value|, |rate|, |amplitude|, |mean| or std a segment may have (channel units: rad/s,
+#: m/s, rad/s^2, m/s^2, N or N m); far beyond any physical fault, small enough that the plant and
+#: the observer stay finite (a float32 over MAVLink reaches 3.4e38)
+MAX_MAGNITUDE = 1.0e6
+#: shortest noise hold [s]: one 1 kHz tick (samples are drawn ahead for the whole segment, so a
+#: shorter hold would only allocate samples that are never read)
+MIN_HOLD_S = 1.0e-3
 
 # packed table columns
 C_TARGET, C_CHAN, C_KIND, C_KON, C_KOFF, C_P1, C_P2, C_P3, C_UNITS, C_NOFF, C_NLEN = range(11)
@@ -208,14 +215,23 @@ def parse_segment(d: Any, source: str, key: str) -> FaultSegment:
         v = _number(d[name], source, f"{key}.{name}")
         if math.isinf(v):
             raise ConfigError(source, f"{key}.{name}", f"got {v}", "a finite number")
+        if name != "hold_s" and abs(v) > MAX_MAGNITUDE:
+            raise ConfigError(
+                source, f"{key}.{name}", f"got {v:g}", f"a magnitude <= {MAX_MAGNITUDE:g}"
+            )
         kw[name] = v
     if kind == "loe" and not 0.0 <= kw["fraction"] <= 1.0:
         raise ConfigError(source, f"{key}.fraction", f"got {kw['fraction']}", "a value in [0, 1]")
     if kind == "noise":
         if kw["std"] < 0:
             raise ConfigError(source, f"{key}.std", f"got {kw['std']}", "a value >= 0")
-        if kw["hold_s"] <= 0:
-            raise ConfigError(source, f"{key}.hold_s", f"got {kw['hold_s']}", "a period > 0 s")
+        if not MIN_HOLD_S <= kw["hold_s"] <= MAX_MAGNITUDE:
+            raise ConfigError(
+                source,
+                f"{key}.hold_s",
+                f"got {kw['hold_s']:g}",
+                f"a period in [{MIN_HOLD_S:g}, {MAX_MAGNITUDE:g}] s",
+            )
     if "units" in d:
         if not ch.startswith("fa"):
             raise ConfigError(

@@ -7,7 +7,7 @@ Range of IDs:
   messages: 54000 - 54049 (no dialect bundled with pymavlink uses this range; checked against
             pymavlink 2.4.50: csAirLink 52000-52001, cubepilot 50001-50005,
             storm32 60000-60047, icarous 42000-42001, common up to 12920)
-  commands: none
+  commands: 54000 - 54049 (MAV_CMD; no bundled dialect uses them: checked as above)
 Wire protocol: MAVLink 2 only (ids above 255 cannot be sent over MAVLink 1).
 
 Conventions:
@@ -129,6 +129,37 @@ Conventions:
         <description>The rotor mixer clipped at least one rotor speed at its limit this tick (eq. 3-4).</description>
       </entry>
     </enum>
+    <enum name="QFTC_RUN_STATE">
+      <description>State of the vehicle's current run (QFTC_RUN_STATUS): a vehicle started with --scripted --start-paused flies one run after each MAV_CMD_QFTC_RUN_RESET.</description>
+      <entry value="0" name="QFTC_RUN_STATE_NONE">
+        <description>No run: the vehicle was not started with --scripted (it cannot be reset).</description>
+      </entry>
+      <entry value="1" name="QFTC_RUN_STATE_PAUSED">
+        <description>Held at t = 0 (no tick taken) until MAV_CMD_MISSION_START: faults can be injected first.</description>
+      </entry>
+      <entry value="2" name="QFTC_RUN_STATE_FLYING">
+        <description>Flying the run (its scripted reference, armed).</description>
+      </entry>
+      <entry value="3" name="QFTC_RUN_STATE_ENDED">
+        <description>The run reached its length and the vehicle holds there (no ticks) until the next reset.</description>
+      </entry>
+      <entry value="4" name="QFTC_RUN_STATE_DIVERGED">
+        <description>The run was ended by a divergence failsafe (at diverged_usec); the vehicle holds until the next reset.</description>
+      </entry>
+    </enum>
+    <enum name="MAV_CMD">
+      <description>Commands of the quadftc dialect (ids 54000-54049).</description>
+      <entry value="54000" name="MAV_CMD_QFTC_RUN_RESET" hasLocation="false" isDestination="false">
+        <description>Run reset: rebuild the vehicle's simulation from the scenario document uploaded with QFTC_SCENARIO_CHUNK (transfer param1), exactly as a fresh `quadftc vehicle --scripted --start-paused --scenario DOC --seed SEED` would start (tick 0, paused, empty fault schedule), then hold at t = 0 until MAV_CMD_MISSION_START. Accepted only while the vehicle is paused (at t = 0, or after a reset run ended); TEMPORARILY_REJECTED while a reset run flies, DENIED for a bad document (a STATUSTEXT names the key) or a run without an end, FAILED when the upload is incomplete or its CRC differs (re-send the chunks), UNSUPPORTED by a vehicle started without --scripted. A refused reset leaves the vehicle as it was.</description>
+        <param index="1" label="Transfer" minValue="0" maxValue="65535" increment="1">transfer_id of the uploaded document.</param>
+        <param index="2" label="Seed low" minValue="0" maxValue="65535" increment="1">Seed, bits 0-15 (seed = low + 65536 * high; NaN in both: the document's seed).</param>
+        <param index="3" label="Seed high" minValue="0" maxValue="65535" increment="1">Seed, bits 16-31.</param>
+        <param index="4" label="Length" minValue="0" increment="1">Length of the document in bytes.</param>
+        <param index="5" label="CRC low" minValue="0" maxValue="65535" increment="1">CRC-32 (zlib) of the document, bits 0-15.</param>
+        <param index="6" label="CRC high" minValue="0" maxValue="65535" increment="1">CRC-32 of the document, bits 16-31.</param>
+        <param index="7" label="Run length" units="s" minValue="0">Simulation time after which the run ends and the vehicle holds until the next reset (it also ends at a divergence failsafe); 0 or NaN: no end.</param>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="54000" name="QFTC_FAULT_ESTIMATE">
@@ -207,6 +238,27 @@ Conventions:
       <field type="uint32_t" name="overruns">Number of ticks since start whose work did not finish before the next deadline (caught up in simulation time).</field>
       <field type="float" name="cpu_percent" units="%">CPU use of the vehicle process (100 = one core).</field>
       <field type="float" name="speed">Requested speed factor (1 = real time, 10 = ten times faster, 0 = as fast as possible).</field>
+    </message>
+    <message id="54008" name="QFTC_SCENARIO_CHUNK">
+      <description>One chunk of a scenario document (TOML text, UTF-8) uploaded for MAV_CMD_QFTC_RUN_RESET. Not acknowledged one by one: the reset command checks the whole document (length and CRC-32) and answers FAILED when a chunk is missing, after which the sender sends them again.</description>
+      <field type="uint8_t" name="target_system">System ID of the vehicle.</field>
+      <field type="uint8_t" name="target_component">Component ID of the vehicle (1 = autopilot, 0 = any).</field>
+      <field type="uint16_t" name="transfer_id">Upload identifier chosen by the sender (a new one per document); the reset command names it.</field>
+      <field type="uint16_t" name="seq">Index of this chunk, 0 .. count - 1.</field>
+      <field type="uint16_t" name="count">Number of chunks of the document (at most 1024).</field>
+      <field type="uint8_t" name="len">Bytes of data used in this chunk (1..240; all chunks but the last carry 240).</field>
+      <field type="uint8_t[240]" name="data">The chunk's bytes (the first len are used).</field>
+    </message>
+    <message id="54009" name="QFTC_RUN_STATUS">
+      <description>The vehicle's current run (run resets, MAV_CMD_QFTC_RUN_RESET): sent after every reset command (accepted or refused), when a run ends, and once a second while the vehicle holds at a run's end.</description>
+      <field type="uint64_t" name="time_usec" units="us">Simulation time of the run (0 after a reset).</field>
+      <field type="uint64_t" name="run_end_usec" units="us">Simulation time at which the run ends; 0 = no end.</field>
+      <field type="uint64_t" name="diverged_usec" units="us">Simulation time of the divergence failsafe that ended the run; 0 = none.</field>
+      <field type="uint32_t" name="seed">Seed of the run.</field>
+      <field type="uint16_t" name="transfer_id">transfer_id of the reset that started the run (0 for the run the vehicle started with).</field>
+      <field type="uint16_t" name="run">Resets accepted since the vehicle started (0 = the run it started with).</field>
+      <field type="uint16_t" name="faults">Fault segments in the run's schedule (scenario and injected).</field>
+      <field type="uint8_t" name="state" enum="QFTC_RUN_STATE">State of the run.</field>
     </message>
   </messages>
 </mavlink>

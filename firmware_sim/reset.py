@@ -1,0 +1,406 @@
+"""Run resets: a running ``--scripted`` vehicle rebuilt for the next run over MAVLink.
+
+A campaign flown against a vehicle the user already started (``quadftc campaign FILE --live
+udp://HOST:PORT``) needs the vehicle to start every run from scratch: tick 0, the run's scenario
+and seed, an empty fault schedule, paused so the run's faults can be injected before it flies.
+This module is that vehicle-side service (docs/vehicle.md, "Run resets"):
+
+1. The ground station uploads the run's scenario document (TOML text, UTF-8) in chunks of
+   :data:`CHUNK_BYTES` with ``QFTC_SCENARIO_CHUNK`` (``transfer_id``, ``seq``, ``count``,
+   ``len``, ``data``). Chunks are not acknowledged one by one; they are kept per
+   transfer id (at most :data:`MAX_TRANSFERS`, :data:`MAX_CHUNKS` chunks each).
+2. It sends ``MAV_CMD_QFTC_RUN_RESET`` (COMMAND_LONG; link/dialect/quadftc.xml): param1
+   transfer id, param2/param3 the seed's low and high 16 bits (float32 is exact to 2^24, so a
+   32-bit seed goes in two halves; NaN in both: the document's own seed), param4 the length in
+   bytes, param5/param6 the CRC-32's halves, param7 the run length [s of simulation time]
+   (0 or NaN: no end).
+3. The vehicle checks, in order: started with ``--scripted`` (else UNSUPPORTED); paused (else
+   TEMPORARILY_REJECTED while a reset run flies, DENIED for a run without an end); the upload
+   complete with the right length and CRC (else FAILED: send the chunks again); the document
+   parses with the normal scenario parser (:func:`firmware_sim.scenario.parse_scenario`, data
+   only; else DENIED, and the STATUSTEXT names the key). Only then is anything changed: a
+   refused reset leaves the vehicle as it was.
+4. The rebuild constructs a fresh :class:`~firmware_sim.vehicle.Vehicle` from the vehicle's own
+   configuration with the new scenario and seed, ``scripted`` and ``start_paused``, and moves
+   its whole state into the running vehicle, except what belongs to the process rather than to
+   the run (:data:`KEEP`: configuration, links, locks, logs, loop statistics, the GCS link
+   watchdog). So a reset vehicle is, by construction, the vehicle a fresh ``quadftc vehicle
+   --scripted --start-paused --scenario DOC --seed SEED`` would be: the same simulation,
+   parameters at their defaults (stream rates too), no mission, no faults. The node's per-run
+   state goes with it (stream intervals back to the defaults, mission uploads and the fault
+   requests' retransmission cache emptied, home recomputed).
+5. The vehicle holds at t = 0 (heartbeats go on) until ``MAV_CMD_MISSION_START``. The run ends
+   at its length or at a divergence failsafe; the vehicle then holds again (no ticks) and sends
+   ``QFTC_RUN_STATUS`` (state ENDED or DIVERGED) at once and every second, until the next reset.
+
+Signing: chunks and the command arrive through :meth:`firmware_sim.node.MavNode.handle`, which
+sees only messages the link's codec accepted, so a vehicle with ``--signing-key`` takes resets
+from signed senders only.
+
+Logs (``--log DIR``): ``events.jsonl`` gets ``run_reset`` and ``run_end`` records; each reset
+run writes its own state log ``DIR/state-run0001.bin``, ``state-run0002.bin``, ... (same format
+as ``state.bin``, whose header also names the ``run`` and ``transfer_id``); the ``.tlog`` goes
+on. Loop statistics restart with each run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import tomllib
+import types
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from firmware_sim import vehicle as V
+from firmware_sim.errors import ConfigError
+from firmware_sim.scenario import Scenario, parse_scenario
+from link.mavlink import dialect
+
+mav = dialect()
+
+#: MAV_CMD_QFTC_RUN_RESET (link/dialect/quadftc.xml)
+CMD_RUN_RESET = 54000
+#: data bytes per QFTC_SCENARIO_CHUNK
+CHUNK_BYTES = 240
+#: at most this many chunks per document (240 KB)
+MAX_CHUNKS = 1024
+#: uploads kept at once (the oldest is dropped)
+MAX_TRANSFERS = 8
+#: QFTC_RUN_STATE
+STATE_NONE, STATE_PAUSED, STATE_FLYING, STATE_ENDED, STATE_DIVERGED = 0, 1, 2, 3, 4
+#: the QFTC_RUN_STATUS period while the vehicle holds at a run's end [s of wall time]
+STATUS_PERIOD_S = 1.0
+#: Vehicle attributes that belong to the process, not to the run: a reset keeps them
+KEEP = frozenset(
+    {
+        "cfg",
+        "t_start_wall",
+        "stats",
+        "lock",
+        "events",
+        "_event_fh",
+        "state_log",
+        "_last_flush",
+        "writer",
+        "log_errors",
+        "_log_failing",
+        "node",
+        "stop_event",
+        "last_gcs_heartbeat_wall",
+        "_dl_lost_since",
+    }
+)
+
+
+@dataclass
+class _Transfer:
+    count: int
+    chunks: dict[int, bytes] = field(default_factory=dict)
+    last_wall: float = 0.0
+
+
+class RunReset:
+    """The run-reset service of one vehicle (held by its :class:`~firmware_sim.node.MavNode`).
+
+    Attributes:
+        runs: resets accepted since the vehicle started.
+        transfer_id: the transfer of the reset that started the current run (0: none).
+        state: QFTC_RUN_STATE of the current run.
+        diverged_k: the tick of the divergence failsafe that ended the run (None: none).
+    """
+
+    def __init__(self, node: Any) -> None:
+        self.node = node
+        self.transfers: dict[int, _Transfer] = {}  # by transfer_id
+        self.runs = 0
+        self.transfer_id = 0
+        self.diverged_k: int | None = None
+        self._ended = False
+        self._last_status_wall = 0.0
+
+    @property
+    def veh(self) -> Any:
+        return self.node.veh
+
+    # ---- state -------------------------------------------------------------------------------
+    @property
+    def state(self) -> int:
+        veh = self.veh
+        if not veh.cfg.scripted:
+            return STATE_NONE
+        if self._ended and veh.paused:
+            return STATE_DIVERGED if self.diverged_k is not None else STATE_ENDED
+        return STATE_PAUSED if veh.paused else STATE_FLYING
+
+    def status(self) -> Any:
+        """The QFTC_RUN_STATUS message of the current run."""
+        veh = self.veh
+        end = veh.run_end_k
+        us = round(veh.dt * 1e6)
+        return mav.MAVLink_qftc_run_status_message(
+            veh.sim.k * us,
+            0 if end is None else end * us,
+            0 if self.diverged_k is None else self.diverged_k * us,
+            int(veh.seed) & 0xFFFFFFFF,
+            self.transfer_id,
+            self.runs & 0xFFFF,
+            len(veh.sim.faults[0].segments) & 0xFFFF,
+            self.state,
+        )
+
+    # ---- QFTC_SCENARIO_CHUNK -----------------------------------------------------------------
+    def chunk(self, m: Any) -> None:
+        """Store one chunk (malformed ones are ignored: the reset command reports the gap)."""
+        count, seq, n = int(m.count), int(m.seq), int(m.len)
+        if not (1 <= count <= MAX_CHUNKS and 0 <= seq < count and 1 <= n <= CHUNK_BYTES):
+            self.veh.event("scenario_chunk_bad", transfer=m.transfer_id, seq=seq, count=count)
+            return
+        key = int(m.transfer_id)
+        tr = self.transfers.get(key)
+        if tr is None or tr.count != count:  # a new upload (or a reused id with another size)
+            self.transfers.pop(key, None)
+            tr = self.transfers[key] = _Transfer(count)
+            while len(self.transfers) > MAX_TRANSFERS:
+                self.transfers.pop(next(iter(self.transfers)))
+        tr.chunks[seq] = bytes(m.data[:n])
+        tr.last_wall = time.monotonic()
+
+    # ---- MAV_CMD_QFTC_RUN_RESET --------------------------------------------------------------
+    def command(self, p: list[float]) -> tuple[int, str, list]:
+        """Handle the reset command (params as the node's ``_do_command`` passes them); returns
+        (MAV_RESULT, STATUSTEXT, messages sent after the ACK: the QFTC_RUN_STATUS)."""
+        res, text = self._command(p)
+        return res, text, [self.status()]
+
+    def _command(self, p: list[float]) -> tuple[int, str]:
+        veh = self.veh
+        if not veh.cfg.scripted:
+            return V.RESULT_UNSUPPORTED, (
+                "Run reset refused: start the vehicle with --scripted --start-paused"
+            )
+        if not veh.paused:
+            if veh.run_end_k is None:
+                return V.RESULT_DENIED, (
+                    "Run reset refused: flying a run without an end (MISSION_START without a "
+                    "reset); restart the vehicle with --scripted --start-paused"
+                )
+            return V.RESULT_TEMP_REJECTED, (
+                f"Run reset refused: flying (t={veh.t:.3f}s, run ends at "
+                f"t={veh.run_end_k * veh.dt:.3f}s)"
+            )
+        try:
+            tid, seed, length, crc, run_s = _params(p)
+        except ValueError as e:
+            return V.RESULT_DENIED, f"Run reset refused: {e}"
+        tr = self.transfers.get(tid)
+        have = 0 if tr is None else len(tr.chunks)
+        if tr is None or have < tr.count:
+            return V.RESULT_FAILED, (
+                f"Run reset: transfer {tid} incomplete ({have}/{tr.count if tr else '?'} chunks)"
+            )
+        data = b"".join(tr.chunks[i] for i in range(tr.count))
+        if len(data) != length or zlib.crc32(data) != crc:
+            self.transfers.pop(tid, None)
+            return V.RESULT_FAILED, (
+                f"Run reset: transfer {tid}: {len(data)} bytes, CRC {zlib.crc32(data):08x}; "
+                f"expected {length} bytes, CRC {crc:08x}"
+            )
+        source = f"<run reset {tid}>"
+        try:
+            sc = parse_document(data, source)
+            fresh = _fresh_vehicle(veh, sc, seed)
+        except ConfigError as e:
+            veh.event("run_reset_refused", transfer=tid, reason=str(e))
+            return V.RESULT_DENIED, f"Run reset refused: {e}"
+        except (ValueError, ArithmeticError, OSError) as e:  # e.g. an observer design failing
+            veh.event("run_reset_refused", transfer=tid, reason=repr(e))
+            return V.RESULT_FAILED, f"Run reset failed: {e}"
+        self.transfers.pop(tid, None)
+        self._apply(fresh, sc, tid, run_s)
+        return V.RESULT_ACCEPTED, (
+            f"Run {self.runs} reset: {sc.name} seed {fresh.seed}, paused at t = 0"
+        )
+
+    def _apply(self, fresh: Any, sc: Scenario, tid: int, run_s: float | None) -> None:
+        """Move the fresh vehicle's run state into the running one (see the module docstring)."""
+        veh = self.veh
+        node = self.node
+        old_params = veh.params
+        external = [cb for cb in old_params.on_change if getattr(cb, "__self__", None) is not veh]
+        for name in [n for n in vars(veh) if n not in KEEP and n not in vars(fresh)]:
+            delattr(veh, name)  # set later in a run (e.g. the last offboard setpoint)
+        for name, value in vars(fresh).items():
+            if name not in KEEP:
+                setattr(veh, name, value)
+        # callbacks the fresh vehicle registered on its own parameters act on this one
+        veh.params.on_change = [_rebind(cb, fresh, veh) for cb in veh.params.on_change]
+        veh.params.on_change += external
+        veh.params.checks = {k: _rebind(cb, fresh, veh) for k, cb in veh.params.checks.items()}
+        veh.cfg = dataclasses.replace(veh.cfg, scenario=sc, seed=veh.seed, start_paused=True)
+        veh.paused = True
+        veh.run_end_k = None if run_s is None else max(1, round(run_s / veh.dt))
+        self.runs += 1
+        self.transfer_id = tid
+        self.diverged_k = None
+        self._ended = False
+        # the node's per-run state, as a fresh node would have it
+        for lk in node.links:
+            lk.intervals.clear()
+            node._default_intervals(lk)
+        node.uploads.clear()
+        node._fault_acks.clear()
+        _set_home(node)
+        veh.stats.reset_run(0)
+        self._new_state_log(sc, tid)
+        veh.event(
+            "run_reset",
+            run=self.runs,
+            transfer=tid,
+            scenario=sc.name,
+            source=sc.source,
+            seed=veh.seed,
+            controller=veh.sim.controller,
+            observer=veh.sim.observer,
+            run_end_s=None if run_s is None else veh.run_end_k * veh.dt,
+        )
+
+    def _new_state_log(self, sc: Scenario, tid: int) -> None:
+        veh = self.veh
+        if veh.state_log is None or veh.cfg.log_dir is None:
+            return
+        veh.state_log.close()
+        veh.state_log = V.StateLog(
+            Path(veh.cfg.log_dir) / f"state-run{self.runs:04d}.bin",
+            {
+                "dt": veh.dt,
+                "scenario": sc.name,
+                "source": sc.source,
+                "seed": veh.seed,
+                "speed": veh.cfg.speed,
+                "run": self.runs,
+                "transfer_id": tid,
+            },
+        )
+
+    # ---- between runs ------------------------------------------------------------------------
+    def end_run(self) -> None:
+        """Called by the loop at the run's end tick or its divergence failsafe: record it, then
+        hold (serving the link, no ticks) until MISSION_START after the next reset."""
+        veh = self.veh
+        if veh.failsafe is not None:  # set by Vehicle._diverged only: the divergence tick
+            self.diverged_k = veh.sim.k
+        self._ended = True
+        veh.paused = True
+        veh.run_end_k = None  # a MISSION_START without a reset flies this run on, unbounded
+        what = "diverged" if self.diverged_k is not None else "ended"
+        veh.event("run_end", run=self.runs, transfer=self.transfer_id, outcome=what, k=veh.sim.k)
+        veh.say(V.SEV_INFO, f"Run {self.runs} {what} at t={veh.t:.3f}s: waiting for a reset")
+        veh.flush()
+        self.hold()
+
+    def hold(self) -> None:
+        """Serve the link without stepping while the vehicle is paused (QFTC_RUN_STATUS every
+        :data:`STATUS_PERIOD_S` once a run has ended), then restart the loop statistics."""
+        veh, node = self.veh, self.node
+        self._last_status_wall = 0.0
+        while veh.paused and not veh.stop_event.is_set():
+            with veh.lock:
+                node.poll()
+                now = time.monotonic()
+                if self._ended and now - self._last_status_wall >= STATUS_PERIOD_S:
+                    self._last_status_wall = now
+                    node.broadcast(self.status())
+                node.emit_paused()
+            time.sleep(0.005)
+        if veh.stop_event.is_set():
+            return
+        self._ended = False
+        veh.stats.reset_run(veh.sim.k)
+        veh.event("start_flight", k=veh.sim.k, run=self.runs)
+
+
+def parse_document(data: bytes, source: str) -> Scenario:
+    """A scenario from an uploaded document: UTF-8 TOML, parsed as data by the normal scenario
+    parser. Raises :class:`ConfigError` naming the key (or the TOML error's line)."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(source, "<document>", f"not UTF-8 at byte {e.start}", "TOML text") from e
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(source, "<document>", f"not TOML: {e}", "a scenario document") from e
+    return parse_scenario(doc, source)
+
+
+def _params(p: list[float]) -> tuple[int, int | None, int, int, float | None]:
+    """(transfer id, seed or None, length, crc, run length [s] or None) from the command's
+    params; ValueError naming the bad one."""
+
+    def u16(v: float, what: str) -> int:
+        if not (math.isfinite(v) and v == int(v) and 0 <= v <= 65535):
+            raise ValueError(f"{what} {v!r} is not an integer in 0..65535")
+        return int(v)
+
+    tid = u16(p[0], "param1 (transfer)")
+    if math.isnan(p[1]) and math.isnan(p[2]):
+        seed = None
+    else:
+        seed = u16(p[1], "param2 (seed low)") | u16(p[2], "param3 (seed high)") << 16
+    length = p[3]
+    if not (math.isfinite(length) and length == int(length) and 1 <= length <= MAX_CHUNKS * 240):
+        raise ValueError(f"param4 (length) {length!r} is not a byte count")
+    crc = u16(p[4], "param5 (CRC low)") | u16(p[5], "param6 (CRC high)") << 16
+    run = p[6]
+    if math.isnan(run) or run == 0:
+        run_s = None
+    elif math.isfinite(run) and run > 0:
+        run_s = float(run)
+    else:
+        raise ValueError(f"param7 (run length) {run!r} is not a time >= 0 [s]")
+    return tid, seed, int(length), crc, run_s
+
+
+def _fresh_vehicle(veh: Any, sc: Scenario, seed: int | None) -> Any:
+    """The vehicle a fresh ``quadftc vehicle --scripted --start-paused`` with this scenario and
+    seed would be (no log files, no links). Its kernels need no warm-up: a reset is accepted
+    only while paused, and a vehicle is paused only after ``--start-paused`` loaded them (or
+    after a run flew them); every controller and observer runs in the same compiled kernel."""
+    cfg = dataclasses.replace(
+        veh.cfg, scenario=sc, seed=seed, scripted=True, start_paused=True, log_dir=None
+    )
+    return V.Vehicle(cfg)
+
+
+def _rebind(cb: Any, old: Any, new: Any) -> Any:
+    """``cb`` bound to ``new`` instead when it is a method bound to ``old``."""
+    if isinstance(cb, types.MethodType) and cb.__self__ is old:
+        return types.MethodType(cb.__func__, new)
+    return cb
+
+
+def _set_home(node: Any) -> None:
+    """The node's home from the vehicle's (a new scenario may start elsewhere)."""
+    from link import frames as fr
+
+    hx, hy, hz = node.veh.home_paper
+    n, e, d = fr.pos_paper_to_ned(hx, hy, hz)
+    node.home_ned = (n, e, d)
+    node.home_global = fr.ned_to_global(n, e, d, *node.home)
+
+
+def seed_params(seed: int | None) -> tuple[float, float]:
+    """param2, param3 of MAV_CMD_QFTC_RUN_RESET for a seed (None: NaN, NaN: the document's)."""
+    if seed is None:
+        return math.nan, math.nan
+    s = int(seed)
+    if not 0 <= s <= 0xFFFFFFFF:
+        raise ValueError(f"seed {seed!r}: a run reset carries seeds 0 .. 2^32 - 1")
+    return float(s & 0xFFFF), float(s >> 16)
+
+
+__all__ = ["CHUNK_BYTES", "CMD_RUN_RESET", "KEEP", "RunReset", "parse_document", "seed_params"]
