@@ -12,7 +12,11 @@ Every finished run is appended at once (flush + fsync) to ``results.jsonl`` in t
 folder; ``results.csv`` is written when the campaign completes; ``campaign.json`` holds the plan
 (every variant's scenario document), which the report uses to re-fly runs. ``resume=True`` skips
 the runs already recorded (key: variant id, controller, seed, with the variant's content hash),
-so an interrupted campaign loses only its runs in flight.
+so an interrupted campaign loses only its runs in flight. A unit whose worker process dies
+(SIGKILL, out of memory) is recorded with ``status: "lost"``; the local pool restarts and flies
+each lost unit once more alone, Dask re-runs it itself, and ``resume`` always flies lost runs.
+A results append that fails (disk full) cuts the file back to whole lines, keeps the records in
+memory and retries with the next unit, then stops the campaign cleanly (docs/reliability.md).
 
 Determinism: a run's numbers depend only on its scenario document, controller and seed, never
 on the batch it was flown in, the worker or the executor (the stepper flies N vehicles of a
@@ -108,6 +112,17 @@ RESULTS_FILE, CSV_FILE, PLAN_FILE = "results.jsonl", "results.csv", "campaign.js
 #: fields of a record that depend on the execution, not on the run (excluded from comparisons)
 TIMING_FIELDS = ("wall_s", "batch")
 EXIT_OK, EXIT_RUN_ERRORS, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: exit code of a campaign stopped because its results could not be written (sysexits EX_IOERR)
+EXIT_STORAGE = 74
+#: ``status`` of the records of a unit whose worker process died under it (killed, out of
+#: memory): not the run's result. ``--resume`` always flies lost runs again
+STATUS_LOST = "lost"
+#: a results append that fails (disk full, I/O error) is retried with the next unit's records;
+#: after this many failures in a row the campaign stops cleanly
+MAX_WRITE_FAILURES = 3
+#: the campaign stops cleanly when this many units in a row, times the executor's slots, are
+#: lost (workers that keep dying: out of memory, a lost scheduler)
+MAX_LOST_ROUNDS = 3
 #: ``--live`` values that mean "start a fresh vehicle process per run on a free loopback port"
 LIVE_SPAWN_URLS = ("spawn", "udp://127.0.0.1:0", "udp://localhost:0")
 #: default ``--live-speed``: the vehicle's loop unpaced. Telemetry is scheduled in simulation
@@ -126,11 +141,13 @@ LIVE_STREAM_RATES = {"QFTC_SR_CTRL": LIVE_RATE_HZ}
 #: an injected segment whose onset the vehicle moved by more than this was late [s]
 LIVE_ONSET_TOL_S = 0.5e-3
 CMD_MISSION_START = 300  # MAV_CMD_MISSION_START: a --start-paused vehicle begins its flight
-LIVE_NO_RESET = (
-    "flying a campaign against an already-running vehicle is not supported: the vehicle cannot "
-    "be reset between runs (state, seed, controller and clock carry over); use --live spawn, "
-    "which starts a fresh vehicle process for every run on a free loopback port"
+#: what a running vehicle flown with ``--live URL`` needs (it is reset before every run)
+LIVE_TARGET_NEEDS = (
+    "a vehicle started with `quadftc vehicle --scripted --start-paused --gcs-udp HOST:PORT` "
+    "(it sends to the port the URL names, where the campaign listens), or --live spawn"
 )
+#: bound on waiting for a running vehicle's first HEARTBEAT (``--live URL``) [s]
+LIVE_CONNECT_TIMEOUT_S = 10.0
 
 
 # ---- the parsed campaign ------------------------------------------------------------------------
@@ -310,7 +327,10 @@ def load_campaign(path: str | Path) -> Campaign:
 
 
 def _read_scenario_doc(path: str, base_dir: Path, source: str, key: str) -> tuple:
-    from firmware_sim.scenario import PAPER_SCENARIOS, paper_scenario_path
+    """A scenario entry's document. Input paths are read-only: ``paper:N``, or a file relative
+    to the campaign file's folder (``..`` allowed) or absolute; symlinks are followed; ``~``
+    and ``$VARS`` are not expanded; it must be a regular TOML file (docs/campaigns.md)."""
+    from firmware_sim.scenario import PAPER_SCENARIOS, paper_scenario_path, read_data_file
 
     if path.startswith("paper:"):
         n_txt = path[len("paper:") :]
@@ -328,11 +348,13 @@ def _read_scenario_doc(path: str, base_dir: Path, source: str, key: str) -> tupl
             if file == paper_scenario_path(k):
                 n = k
     try:
-        sdoc = tomllib.loads(file.read_text(encoding="utf-8"))
-    except OSError as e:
+        text = read_data_file(file)  # a regular file of bounded size: no FIFO, no /dev/zero
+    except ConfigError as e:
         raise ConfigError(
-            source, key, f"cannot read scenario {str(file)!r}: {e.strerror}", "a scenario file"
+            source, key, f"cannot read scenario {str(file)!r}: {e.problem}", "a scenario file"
         ) from None
+    try:
+        sdoc = tomllib.loads(text.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise ConfigError(source, key, f"{file}: not a valid TOML file ({e})", "TOML") from None
     return sdoc, str(file), n
@@ -958,14 +980,16 @@ def record_key(r: dict[str, Any]) -> tuple[str, str, int]:
 
 def read_results(path: str | Path) -> list[dict[str, Any]]:
     """The records of a ``results.jsonl``: the last record of each key, in file order. A
-    truncated last line (a crash while writing) is ignored."""
+    truncated last line (a crash while writing) is ignored, and so is any line that is not a
+    record (damaged bytes, wrong types: :func:`is_record`): its run counts as not recorded."""
     p = Path(path)
     if p.is_dir():
         p = p / RESULTS_FILE
     if not p.exists():
         return []
     last: dict[tuple, dict[str, Any]] = {}
-    for line in p.read_text(encoding="utf-8").splitlines():
+    # bytes that are not UTF-8 (a damaged disk block) spoil only their own line
+    for line in p.read_bytes().decode("utf-8", errors="replace").splitlines():
         line = line.strip()
         if not line:
             continue
@@ -973,15 +997,32 @@ def read_results(path: str | Path) -> list[dict[str, Any]]:
             r = json.loads(line)
         except json.JSONDecodeError:
             continue
-        if isinstance(r, dict) and {"variant", "controller", "seed"} <= r.keys():
+        if is_record(r):
             k = record_key(r)
             last.pop(k, None)
             last[k] = r
     return list(last.values())
 
 
+def is_record(r: Any) -> bool:
+    """A results line that is a run's record: string ``variant``, ``scenario`` and
+    ``controller``, an integer ``seed`` >= 0 and a ``status`` of ok, error or lost."""
+    return (
+        isinstance(r, dict)
+        and all(isinstance(r.get(k), str) for k in ("variant", "scenario", "controller"))
+        and isinstance(r.get("seed"), int)
+        and not isinstance(r.get("seed"), bool)
+        and r["seed"] >= 0
+        and r.get("status") in ("ok", "error", STATUS_LOST)
+    )
+
+
 class ResultsWriter:
-    """Appends records to ``results.jsonl``, each batch flushed and fsynced before returning."""
+    """Appends records to ``results.jsonl``, each batch written and fsynced before returning.
+
+    A write that fails (disk full, I/O error, file size limit) raises :class:`OSError` after
+    cutting the file back to its length before the write, so the file always holds whole JSON
+    lines and the records can be written again later; nothing is kept in a buffer."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -991,16 +1032,25 @@ class ResultsWriter:
             if not data.endswith(b"\n"):
                 with path.open("r+b") as f:
                     f.truncate(data.rfind(b"\n") + 1)
-        self.f = path.open("a", encoding="utf-8")
+        self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644)
 
     def write(self, records: Iterable[dict[str, Any]]) -> None:
-        text = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records)
-        self.f.write(text)
-        self.f.flush()
-        os.fsync(self.f.fileno())
+        data = "".join(json.dumps(r, sort_keys=True) + "\n" for r in records).encode("utf-8")
+        start = os.fstat(self.fd).st_size  # O_APPEND: the write goes there
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(self.fd, view) :]
+            os.fsync(self.fd)
+        except OSError:
+            with contextlib.suppress(OSError):
+                os.ftruncate(self.fd, start)  # no half line left behind
+            raise
 
     def close(self) -> None:
-        self.f.close()
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
 
 
 def _flat(r: dict[str, Any], param_names: Sequence[str]) -> dict[str, Any]:
@@ -1033,11 +1083,18 @@ def write_csv(records: Sequence[dict[str, Any]], path: Path) -> Path:
     """Write records as CSV (one row per run; nested metrics as ``rmse.x`` etc.)."""
     names = list(dict.fromkeys(n for r in records for n in r.get("params", {})))
     rows = [_flat(r, names) for r in records]
-    with path.open("w", newline="", encoding="utf-8") as f:
-        cols = list(rows[0]) if rows else ["variant", "controller", "seed"]
-        w = csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)
+    tmp = path.with_name(path.name + ".tmp")  # replaced whole: never a half-written CSV
+    try:
+        with tmp.open("w", newline="", encoding="utf-8") as f:
+            cols = list(rows[0]) if rows else ["variant", "controller", "seed"]
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            w.writerows(rows)
+        tmp.replace(path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     return path
 
 
@@ -1141,11 +1198,19 @@ class _InlineExecutor:
 
 
 class _PoolExecutor:
-    """A local :class:`concurrent.futures.ProcessPoolExecutor` (forkserver, else spawn)."""
+    """A local :class:`concurrent.futures.ProcessPoolExecutor` (forkserver, else spawn).
+
+    A worker that dies (SIGKILL, the out-of-memory killer, a crash in compiled code) breaks the
+    whole pool: the units in flight on it come back as ``lost`` records (those that finished
+    before the break keep their results), and the next submission starts a fresh pool.
+    ``retry_lost``: the campaign flies each lost unit once more, alone on the pool."""
+
+    retry_lost = True
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
         self.slots = 2 * workers
+        self.breaks = 0
         self._new_pool()
 
     def _new_pool(self) -> None:
@@ -1155,9 +1220,21 @@ class _PoolExecutor:
         ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
         self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
 
+    def _restart(self) -> None:
+        self.breaks += 1
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self._new_pool()
+
     def submit(self, payload: dict) -> Any:
-        fut = self.pool.submit(run_unit, payload)
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            fut = self.pool.submit(run_unit, payload)
+        except BrokenProcessPool:  # broke since the last wait: its futures report it there
+            self._restart()
+            fut = self.pool.submit(run_unit, payload)
         fut.payload = payload  # type: ignore[attr-defined]
+        fut.pool = self.pool  # type: ignore[attr-defined]
         return fut
 
     def wait_any(self, pending: list) -> tuple[list, list]:
@@ -1165,20 +1242,29 @@ class _PoolExecutor:
         from concurrent.futures.process import BrokenProcessPool
 
         done, rest = wait(pending, return_when=FIRST_COMPLETED)
+        broken = {
+            f.pool
+            for f in done
+            if not f.cancelled() and isinstance(f.exception(), BrokenProcessPool)
+        }
+        if broken:
+            # every unit on a broken pool ends at once: take what finished before the break
+            same = {f for f in rest if f.pool in broken}
+            fin, hung = wait(same, timeout=60.0)
+            for f in hung:  # not expected: a broken pool fails all its futures
+                f.cancel()
+            done, rest = done | fin | hung, rest - same
+            if self.pool in broken:
+                self._restart()
         out = []
-        broken = False
         for f in done:
-            try:
+            if f.cancelled():
+                out.append((f.payload, lost_records(f.payload, "cancelled with its broken pool")))
+            elif f.exception() is None:
                 out.append((f.payload, f.result()))
-            except BrokenProcessPool as e:
-                broken = True
-                out.append((f.payload, _crash_records(f.payload, e)))
-        if broken:  # every other unit in flight died with it
-            for f in rest:
-                out.append((f.payload, _crash_records(f.payload, "worker pool broke")))
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self._new_pool()
-            rest = set()
+            else:
+                e = f.exception()
+                out.append((f.payload, lost_records(f.payload, f"{type(e).__name__}: {e}")))
         return out, list(rest)
 
     def close(self, cancel: bool = False) -> None:
@@ -1213,6 +1299,7 @@ class _DaskExecutor:
             self.client, self._own = scheduler, False
         n = sum(self.client.nthreads().values()) or 1
         self.slots = 2 * n
+        self.fatal: str | None = None  # set when the cluster is gone: the campaign stops
 
     def submit(self, payload: dict) -> Any:
         fut = self.client.submit(run_unit, payload, pure=False)
@@ -1222,13 +1309,21 @@ class _DaskExecutor:
     def wait_any(self, pending: list) -> tuple[list, list]:
         from dask.distributed import wait
 
-        res = wait(pending, return_when="FIRST_COMPLETED")
+        try:
+            res = wait(pending, return_when="FIRST_COMPLETED")
+        except Exception as e:  # the scheduler is gone: every future in flight was cancelled
+            lines = [x.strip() for x in str(e).splitlines() if x.strip()] or [type(e).__name__]
+            why = next((x for x in lines if x.startswith("Message:")), lines[0])[:300]
+            self.fatal = f"lost the Dask scheduler ({why})"
+            return [(f.payload, lost_records(f.payload, self.fatal)) for f in pending], []
         out = []
         for f in res.done:
             try:
                 out.append((f.payload, f.result()))
-            except Exception as e:  # a killed worker: the task failed, the campaign goes on
-                out.append((f.payload, _crash_records(f.payload, e)))
+            except Exception as e:  # run_unit never raises: the worker or the cluster failed
+                # (KilledWorker: the task's workers died allowed-failures + 1 times; Dask
+                # itself re-runs a task whose worker died before that)
+                out.append((f.payload, lost_records(f.payload, f"{type(e).__name__}: {e}")))
         return out, list(res.not_done)
 
     def close(self, cancel: bool = False) -> None:
@@ -1236,13 +1331,15 @@ class _DaskExecutor:
             self.client.close()
 
 
-def _crash_records(p: dict, e: Any) -> list[dict[str, Any]]:
+def lost_records(p: dict, why: str) -> list[dict[str, Any]]:
+    """Records for the seeds of a unit whose worker died under it: ``status: "lost"``,
+    ``error: "worker lost: <why>"``. Not a result: ``--resume`` flies them again."""
     out = []
     for s in p["seeds"]:
         r = _base_record(p, s)
         r.update(
-            status="error",
-            error=f"worker died: {e}",
+            status=STATUS_LOST,
+            error=f"worker lost: {why}",
             outcome="error",
             wall_s=0.0,
             batch=len(p["seeds"]),
@@ -1257,7 +1354,10 @@ class CampaignResult:
     """What :func:`run_campaign` did: ``planned`` runs in total, ``ran`` in this call,
     ``skipped`` (already recorded), ``errors`` (records with an error, this call),
     ``complete`` (every planned run recorded), ``wall_s`` [s], ``sim_s`` (vehicle-seconds flown
-    in this call) and the paths written."""
+    in this call) and the paths written; ``lost``: runs whose last record is ``lost`` (their
+    worker died; ``--resume`` flies them), ``retried``: lost runs flown again in this call,
+    ``stopped``: why the campaign stopped early (results could not be written, workers kept
+    dying), else None; ``warnings``: what went wrong without stopping it."""
 
     out_dir: Path
     planned: int
@@ -1271,17 +1371,40 @@ class CampaignResult:
     results: Path
     csv: Path | None
     report: Path | None
+    lost: int = 0
+    retried: int = 0
+    stopped: str | None = None
+    stopped_by: str | None = None
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def runs_per_s(self) -> float:
         return self.ran / self.wall_s if self.wall_s > 0 else 0.0
 
 
+def check_inside(root: Path, path: Path, source: str, key: str) -> Path:
+    """``path`` if it resolves (symlinks followed) inside ``root``, else :class:`ConfigError`
+    naming ``key``: how paths from a campaign file are kept in the output folder."""
+    real, top = path.resolve(), root.resolve()
+    if real != top and top not in real.parents:
+        raise ConfigError(
+            source,
+            key,
+            f"{str(path)!r} resolves to {str(real)!r}, outside {str(top)!r} (a symlink out?)",
+            f"a path inside {str(top)!r}",
+        )
+    return path
+
+
 def resolve_out_dir(c: Campaign, out: str | Path | None) -> Path:
-    """``out`` (``--out DIR``), else ``campaign-results/<output.dir>`` in the working directory."""
+    """``out`` (``--out DIR``), else ``campaign-results/<output.dir>`` in the working directory.
+
+    ``output.dir`` must resolve inside ``campaign-results/`` (:func:`check_inside`: no symlink
+    out of it); ``--out`` is the user's own choice and is taken as given."""
     if out is not None:
         return Path(out)
-    return Path(DEFAULT_OUTPUT_ROOT) / c.output_dir
+    root = Path(DEFAULT_OUTPUT_ROOT)
+    return check_inside(root, root / c.output_dir, c.source, "output.dir")
 
 
 def plan_json(c: Campaign, variants: Sequence[Variant]) -> dict[str, Any]:
@@ -1304,7 +1427,15 @@ def plan_json(c: Campaign, variants: Sequence[Variant]) -> dict[str, Any]:
 def load_plan(out_dir: str | Path) -> dict[str, Any]:
     """The ``campaign.json`` of an output folder (empty dict when missing)."""
     p = Path(out_dir) / PLAN_FILE
-    return json.loads(p.read_text(encoding="utf-8")) if p.exists() else {}
+    if not p.exists():
+        return {}
+    try:
+        plan = json.loads(p.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(str(p), "<file>", f"unreadable ({e})", "the campaign's plan") from None
+    if not isinstance(plan, dict):
+        raise ConfigError(str(p), "<file>", f"got a {type(plan).__name__}", "a JSON object")
+    return plan
 
 
 def plan_units(
@@ -1351,6 +1482,8 @@ def run_campaign(
     live: str | None = None,
     live_speed: str = DEFAULT_LIVE_SPEED,
     live_timeout_s: float = DEFAULT_LIVE_TIMEOUT_S,
+    live_sysid: int = 1,
+    live_signing_key: bytes | None = None,
 ) -> CampaignResult:
     """Fly a campaign and write ``results.jsonl``, ``results.csv``, ``campaign.json`` and the
     report into the output folder.
@@ -1373,17 +1506,26 @@ def run_campaign(
         report_worst: runs re-flown for the report's drill-down.
         on_records: called with each unit's records once they are on disk.
         live: ``"spawn"`` (or ``udp://127.0.0.1:0``): fly every run live, one at a time, each
-            against a fresh vehicle process over MAVLink (:func:`fly_live`); records get
-            ``mode: "live"``. A URL of a running vehicle raises ConfigError (no reset).
-        live_speed: the live vehicles' ``--speed`` (a factor or ``max``).
+            against a fresh vehicle process over MAVLink (:func:`fly_live`); or the URL of a
+            running vehicle (``udp://HOST:PORT``, ``zenoh://...``: :func:`fly_live_target`),
+            reset before every run. Records get ``mode: "live"`` and ``live_target`` (the URL,
+            or ``"spawn"``). A URL without a resettable vehicle behind it raises ConfigError.
+        live_speed: the spawned vehicles' ``--speed`` (a factor or ``max``; a running
+            vehicle flies at its own).
         live_timeout_s: bound on one live run's wall time [s].
+        live_sysid: the running vehicle's MAVLink system id (``--live URL``).
+        live_signing_key: its 32-byte signing key, when it was started with ``--signing-key``.
 
     KeyboardInterrupt propagates after the finished runs are on disk; only the units in flight
-    are lost.
+    are lost. An output folder that cannot be written (or a path from the campaign file that
+    resolves out of it) raises :class:`ConfigError` before any run; a dead worker's units are
+    recorded ``lost`` and the campaign goes on; results that cannot be appended in flight are
+    kept and retried, then the campaign stops cleanly and says so in ``stopped``.
     """
     c = load_campaign(campaign) if isinstance(campaign, str | Path) else campaign
+    live_conn = None
     if live is not None:
-        check_live_url(live)
+        live_target = check_live_url(live)
         from firmware_sim.vehicle import parse_speed
 
         try:
@@ -1394,98 +1536,228 @@ def run_campaign(
             ) from None
         if scheduler is not None:
             raise ConfigError("--live", "live", "with --scheduler", "one of --live, --scheduler")
-    out = resolve_out_dir(c, out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    results = out / RESULTS_FILE
-    if results.exists() and results.stat().st_size and not resume:
-        raise ConfigError(
-            str(results),
-            "<file>",
-            "results from an earlier run exist",
-            "--resume to finish that campaign, or another --out folder",
-        )
-    variants = expand_variants(c)
-    hashes = {v.id: v.hash for v in variants}
-    done: set[tuple[str, str, int]] = set()
-    if resume:
-        for r in read_results(results):
-            if hashes.get(r["variant"]) != r.get("hash"):
-                continue  # the variant changed since: fly it again
-            if r.get("status") != "ok" and retry_errors:
-                continue
-            done.add(record_key(r))
-    planned = len(variants) * len(c.controllers) * len(c.seeds)
-    plan = plan_json(c, variants)
-    plan["mode"] = "live" if live is not None else "batch"
-    tmp = out / (PLAN_FILE + ".tmp")
-    tmp.write_text(json.dumps(plan, indent=1, default=str) + "\n", encoding="utf-8")
-    tmp.replace(out / PLAN_FILE)
+        if live_target != "spawn":  # before any output: an unreachable vehicle writes nothing
+            live_conn = open_live_target(
+                live_target,
+                live_sysid,
+                live_signing_key,
+                timeout_s=min(LIVE_CONNECT_TIMEOUT_S, float(live_timeout_s)),
+            )
+    try:  # a connected live target is closed if the start-up checks refuse
+        out = resolve_out_dir(c, out_dir)
+        results = out / RESULTS_FILE
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            for name in (RESULTS_FILE, PLAN_FILE, PLAN_FILE + ".tmp", CSV_FILE, CSV_FILE + ".tmp"):
+                check_inside(out, out / name, str(out), name)  # no symlinked file out of it
+            if report:
+                check_inside(out, out / c.report_dir, c.source, "output.report")
+            old = results.exists() and results.stat().st_size > 0
+        except OSError as e:
+            raise _unwritable(out, e) from None
+        if old and not resume:
+            raise ConfigError(
+                str(results),
+                "<file>",
+                "results from an earlier run exist",
+                "--resume to finish that campaign, or another --out folder",
+            )
+        variants = expand_variants(c)
+        hashes = {v.id: v.hash for v in variants}
+        done: set[tuple[str, str, int]] = set()
+        if resume:
+            try:
+                recorded = read_results(results)
+            except OSError as e:
+                raise _unwritable(out, e) from None
+            for r in recorded:
+                if hashes.get(r["variant"]) != r.get("hash"):
+                    continue  # the variant changed since: fly it again
+                if r.get("status") == STATUS_LOST:
+                    continue  # its worker died under it: fly it again
+                if r.get("status") != "ok" and retry_errors:
+                    continue
+                done.add(record_key(r))
+        planned = len(variants) * len(c.controllers) * len(c.seeds)
+        plan = plan_json(c, variants)
+        plan["mode"] = "live" if live is not None else "batch"
+        if live is not None:
+            plan["live_target"] = "spawn" if live_conn is None else live_conn.url
+        tmp = out / (PLAN_FILE + ".tmp")
+        try:  # the first write: an unwritable or full output folder stops here, before any run
+            tmp.write_text(json.dumps(plan, indent=1, default=str) + "\n", encoding="utf-8")
+            tmp.replace(out / PLAN_FILE)
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise _unwritable(out, e) from None
 
-    size = 1 if live is not None else (batch_size or c.batch_size)
-    units = _budget(plan_units(c, variants, done, size), max_runs)
-    total = sum(len(u.seeds) for u in units)
-    nw = default_workers() if workers is None else int(workers)
-    if nw < 1:
-        raise ConfigError("--workers", "workers", f"got {nw}", "an integer >= 1")
-    if live is not None:
-        ex: Any = _LiveExecutor(str(live_speed), float(live_timeout_s))
-        threads: int | None = None
-    elif scheduler is not None:
-        ex = _DaskExecutor(scheduler)
-        threads: int | None = 1  # one kernel thread per Dask worker thread
-    elif nw == 1:
-        ex, threads = _InlineExecutor(), None  # every core
-    else:
-        ex, threads = _PoolExecutor(nw), max(1, (os.cpu_count() or 1) // nw)
+        size = 1 if live is not None else (batch_size or c.batch_size)
+        units = _budget(plan_units(c, variants, done, size), max_runs)
+        total = sum(len(u.seeds) for u in units)
+        nw = default_workers() if workers is None else int(workers)
+        if nw < 1:
+            raise ConfigError("--workers", "workers", f"got {nw}", "an integer >= 1")
+        try:
+            writer = ResultsWriter(results)
+        except OSError as e:
+            raise _unwritable(out, e) from None
+    except BaseException:
+        if live_conn is not None:
+            live_conn.close()
+        raise
+    try:
+        if live is not None:
+            ex: Any = _LiveExecutor(str(live_speed), float(live_timeout_s), live_conn)
+            threads: int | None = None
+        elif scheduler is not None:
+            ex = _DaskExecutor(scheduler)
+            threads: int | None = 1  # one kernel thread per Dask worker thread
+        elif nw == 1:
+            ex, threads = _InlineExecutor(), None  # every core
+        else:
+            ex, threads = _PoolExecutor(nw), max(1, (os.cpu_count() or 1) // nw)
+    except BaseException:
+        writer.close()
+        if live_conn is not None:
+            live_conn.close()
+        raise
     stream = progress if not isinstance(progress, bool) else None
     prog = Progress(total, stream, enabled=progress is not False)
-    writer = ResultsWriter(results)
+    warn_to = stream or sys.stderr
+    warnings: list[str] = []
+
+    def warn(msg: str) -> None:
+        warnings.append(msg)
+        print(f"\nwarning: {msg}" if prog.tty else f"warning: {msg}", file=warn_to, flush=True)
+
     t0 = time.perf_counter()
-    ran = errors = diverged = 0
+    ran = errors = diverged = retried = 0
     sim_s = 0.0
     queue: Iterator[Unit] = iter(units)
     pending: list = []
+    retry: list[dict[str, Any]] = []  # lost units, flown once more, each alone
+    unsaved: list[dict[str, Any]] = []  # finished records the disk refused so far
+    write_failures = lost_streak = 0
+    stopped = stopped_by = None
+
+    def save(recs: list[dict[str, Any]]) -> None:
+        nonlocal write_failures
+        unsaved.extend(recs)
+        try:
+            writer.write(unsaved)
+        except OSError as e:
+            write_failures += 1
+            why = e.strerror or str(e)
+            if write_failures >= MAX_WRITE_FAILURES:
+                raise _Stop(
+                    f"cannot append to {results} ({why}, {write_failures} tries): stopped; "
+                    f"{len(unsaved)} finished run(s) were not saved and every line on disk is "
+                    "whole: free space, then --resume flies the rest",
+                    "storage",
+                ) from None
+            warn(
+                f"cannot append to {results} ({why}); {len(unsaved)} run(s) kept in memory, "
+                f"written with the next unit's (try {write_failures} of {MAX_WRITE_FAILURES})"
+            )
+            return
+        mine = list(unsaved)
+        unsaved.clear()
+        write_failures = 0
+        if on_records:
+            on_records(mine)
+
     try:
-        while True:
-            while len(pending) < ex.slots:
-                u = next(queue, None)
-                if u is None:
+        try:
+            while True:
+                if retry:  # a lost unit flies again alone: if it kills its worker, only itself
+                    if not pending:
+                        pending.append(ex.submit(retry.pop(0)))
+                else:
+                    while len(pending) < ex.slots:
+                        u = next(queue, None)
+                        if u is None:
+                            break
+                        pending.append(ex.submit(u.payload(c.metrics, c.fail_above, threads)))
+                if not pending:
                     break
-                pending.append(ex.submit(u.payload(c.metrics, c.fail_above, threads)))
-            if not pending:
-                break
-            finished, pending = ex.wait_any(pending)
-            for _, recs in finished:
-                writer.write(recs)
-                ran += len(recs)
-                errors += sum(1 for r in recs if r["status"] != "ok")
-                diverged += sum(1 for r in recs if r.get("diverged"))
-                sim_s += sum(r.get("sim_s", 0.0) for r in recs)
-                prog.update(recs)
-                if on_records:
-                    on_records(recs)
+                finished, pending = ex.wait_any(pending)
+                for payload, recs in finished:
+                    attempt = int(payload.get("attempt", 1))
+                    if recs and all(r["status"] == STATUS_LOST for r in recs):
+                        lost_streak += 1
+                        if attempt > 1:  # lost again, alone: left for --resume
+                            recs = [_lost_again(r) for r in recs]
+                        elif getattr(ex, "retry_lost", False):
+                            retry.append({**payload, "attempt": attempt + 1})
+                    else:
+                        lost_streak = 0
+                        if attempt > 1:
+                            retried += len(recs)
+                    n_lost = sum(1 for r in recs if r["status"] == STATUS_LOST)
+                    ran += len(recs) - n_lost
+                    errors += sum(1 for r in recs if r["status"] not in ("ok", STATUS_LOST))
+                    diverged += sum(1 for r in recs if r.get("diverged"))
+                    sim_s += sum(r.get("sim_s", 0.0) for r in recs)
+                    prog.update(recs)
+                    save(recs)
+                if getattr(ex, "fatal", None):
+                    raise _Stop(f"{ex.fatal}: stopped; --resume flies the rest", "workers")
+                if lost_streak >= MAX_LOST_ROUNDS * ex.slots:
+                    raise _Stop(
+                        f"{lost_streak} units in a row lost with their workers (killed, out of "
+                        "memory, or the cluster gone): stopped; --resume flies the lost runs",
+                        "workers",
+                    )
+            if unsaved:
+                save([])  # the last records the disk refused: once more
+                if unsaved:
+                    raise _Stop(
+                        f"cannot append to {results}: stopped; {len(unsaved)} finished run(s) "
+                        "were not saved and every line on disk is whole: free space, then "
+                        "--resume flies them",
+                        "storage",
+                    )
+        except _Stop as e:
+            stopped, stopped_by = str(e), e.by
     except BaseException:
         ex.close(cancel=True)
+        if unsaved:
+            with contextlib.suppress(OSError):
+                writer.write(unsaved)
         writer.close()
         prog.close()
         raise
-    ex.close()
+    ex.close(cancel=stopped is not None)
     writer.close()
     prog.close()
     wall = time.perf_counter() - t0
-    final = read_results(results)
-    keys = {record_key(r) for r in final if hashes.get(r["variant"]) == r.get("hash")}
-    complete = all(
-        (v.id, ctl, s) in keys for v in variants for ctl in c.controllers for s in c.seeds
+    current = [r for r in read_results(results) if hashes.get(r["variant"]) == r.get("hash")]
+    keys = {record_key(r) for r in current if r.get("status") != STATUS_LOST}
+    plan_keys = {(v.id, ctl, s) for v in variants for ctl in c.controllers for s in c.seeds}
+    complete = plan_keys <= keys
+    n_lost = sum(
+        1 for r in current if r.get("status") == STATUS_LOST and record_key(r) in plan_keys
     )
     csv_path = rep = None
     if complete:
-        current = [r for r in final if hashes.get(r["variant"]) == r.get("hash")]
-        csv_path = write_csv(sort_records(current, plan), out / CSV_FILE)
+        try:
+            csv_path = write_csv(sort_records(current, plan), out / CSV_FILE)
+        except OSError as e:
+            warn(
+                f"cannot write {out / CSV_FILE} ({e.strerror or e}); {RESULTS_FILE} is complete: "
+                "--resume writes it again"
+            )
         if report:
             from ground_station.campaign_report import write_report
 
-            rep = write_report(out, worst=report_worst)
+            try:
+                rep = write_report(out, worst=report_worst)
+            except OSError as e:
+                warn(
+                    f"cannot write the report in {out} ({e.strerror or e}); "
+                    f"{RESULTS_FILE} is complete: `quadftc report {out}` writes it again"
+                )
     return CampaignResult(
         out_dir=out,
         planned=planned,
@@ -1499,21 +1771,111 @@ def run_campaign(
         results=results,
         csv=csv_path,
         report=rep,
+        lost=n_lost,
+        retried=retried,
+        stopped=stopped,
+        stopped_by=stopped_by,
+        warnings=warnings,
     )
+
+
+class _Stop(Exception):
+    """Stops a campaign cleanly: ``by`` is ``"storage"`` or ``"workers"``."""
+
+    def __init__(self, msg: str, by: str) -> None:
+        super().__init__(msg)
+        self.by = by
+
+
+def _unwritable(out: Path, e: OSError) -> ConfigError:
+    return ConfigError(
+        str(out),
+        "<folder>",
+        f"cannot write the output folder: {e.strerror or e}"
+        + (f" ({e.filename})" if e.filename else ""),
+        "a writable folder with free space (--out DIR)",
+    )
+
+
+def _lost_again(r: dict[str, Any]) -> dict[str, Any]:
+    """A lost record of a unit lost again when flown alone. It stays ``lost`` (no result, so
+    ``--resume`` flies it again), not ``error``: workers killed from outside look the same as a
+    run that kills its own."""
+    return {
+        **r,
+        "error": r["error"] + "; lost again when flown alone (does the run kill its worker? out "
+        "of memory, a crash in compiled code)",
+    }
 
 
 # ---- live mode ----------------------------------------------------------------------------------
 def check_live_url(url: str) -> str:
-    """Validate a ``--live`` value; returns ``"spawn"``. Raises :class:`ConfigError` for a URL
-    of an already-running vehicle (it cannot be reset between runs) or a non-loopback one."""
+    """Validate a ``--live`` value: returns ``"spawn"`` (a fresh vehicle process per run) or
+    the URL of a running vehicle (``udp://HOST:PORT``, where the campaign listens as a ground
+    station does, or ``zenoh://PROTO/HOST:PORT[/VEHICLE]``). Raises :class:`ConfigError`
+    naming the value and what was expected."""
+    from link.transport import parse_url
+
     u = str(url).strip()
     if u.lower() in LIVE_SPAWN_URLS:
         return "spawn"
-    if u.startswith(("udp://", "zenoh://", "tcp://")):
-        raise ConfigError("--live", "live", f"{u!r}: {LIVE_NO_RESET}", "--live spawn")
+    if u.startswith(("udp://", "zenoh://")):
+        try:
+            parse_url(u)
+        except ValueError as e:
+            raise ConfigError("--live", "live", str(e), "spawn, or udp://HOST:PORT") from None
+        return u
     raise ConfigError(
-        "--live", "live", f"got {u!r}", "spawn (or udp://127.0.0.1:0): a vehicle per run"
+        "--live",
+        "live",
+        f"got {u!r}",
+        "spawn (a vehicle per run), or the URL of a running vehicle: udp://HOST:PORT or "
+        "zenoh://PROTO/HOST:PORT",
     )
+
+
+def _live_key(path: str | None) -> bytes | None:
+    """``--live-signing-key FILE``: the key, or ConfigError naming the file."""
+    if path is None:
+        return None
+    from firmware_sim.vehicle import read_signing_key
+
+    try:
+        return read_signing_key(path)
+    except (OSError, ValueError) as e:
+        raise ConfigError(
+            "--live-signing-key", path, str(e), "64 hex digits or 32 raw bytes"
+        ) from None
+
+
+class LiveTargetError(ConfigError):
+    """The running vehicle of ``--live URL`` cannot fly the campaign (unreachable, gone, or
+    not resettable): the campaign stops (finished runs stay on disk; ``--resume``)."""
+
+    def __init__(self, url: str, problem: str) -> None:
+        super().__init__("--live", url, problem, LIVE_TARGET_NEEDS)
+
+
+def open_live_target(
+    url: str,
+    sysid: int = 1,
+    signing_key: bytes | None = None,
+    *,
+    timeout_s: float = LIVE_CONNECT_TIMEOUT_S,
+) -> Any:
+    """Connect to the running vehicle at ``url`` (:meth:`ground_station.client.Vehicle.connect`)
+    and wait for its HEARTBEAT for ``timeout_s`` [s]. Raises :class:`LiveTargetError` naming
+    the URL and what the campaign needs."""
+    from ground_station.client import ConnectionTimeout, Vehicle
+
+    try:
+        return Vehicle.connect(url, sysid=sysid, timeout=timeout_s, signing_key=signing_key)
+    except ConnectionTimeout:
+        raise LiveTargetError(
+            url, f"no HEARTBEAT from system {sysid} within {timeout_s:g} s"
+        ) from None
+    except (OSError, ValueError) as e:
+        raise LiveTargetError(url, f"cannot listen there: {e}") from None
 
 
 def _toml_key(k: str) -> str:
@@ -1845,21 +2207,113 @@ def fly_live(
     }
 
 
+def fly_live_target(
+    v: Any,
+    p: dict[str, Any],
+    seed: int,
+    *,
+    timeout_s: float = DEFAULT_LIVE_TIMEOUT_S,
+) -> dict[str, Any]:
+    """Fly one run of a unit payload on a running vehicle (``--live URL``) and return what
+    :func:`fly_live` returns.
+
+    ``v`` is a connected :class:`ground_station.client.Vehicle`. The vehicle is reset for the
+    run (:meth:`~ground_station.client.Vehicle.reset_run`: the document of
+    :func:`live_vehicle_doc`, the run's seed, the run length ``duration_s`` +
+    :data:`LIVE_TAIL_S`; firmware_sim/reset.py), so it stands at t = 0, paused, exactly as the
+    fresh process of spawn mode does. Then as in spawn mode: stream rates, the fault schedule
+    in file order, MISSION_START, scoring from telemetry. The run ends on the vehicle, which
+    reports it (QFTC_RUN_STATUS: ended, or diverged with its time). A vehicle that refuses
+    resets for good (not ``--scripted``, UNSUPPORTED) or stops answering raises
+    :class:`LiveTargetError` (the campaign stops); anything else raises for this run."""
+    from firmware_sim.scenario import parse_scenario
+    from ground_station.client import CommandRejected, CommandTimeout
+
+    sc = parse_scenario(p["doc"], p["source"])
+    vdoc = live_vehicle_doc(p["doc"], p["controller"])
+    parse_scenario(vdoc, p["source"])  # the vehicle's document is valid too
+    reqs = live_fault_requests(sc.faults)
+    deadline = time.monotonic() + timeout_s
+    url = v.url
+    rx0, lost0 = v.stats["rx_messages"], v.stats["seq_lost"]
+    try:
+        st = v.reset_run(
+            toml_dumps(vdoc), seed, sc.duration_s + LIVE_TAIL_S, timeout=timeout_s, wait=True
+        )
+    except CommandTimeout as e:
+        raise LiveTargetError(url, f"the vehicle does not answer the run reset: {e}") from None
+    except CommandRejected as e:
+        if e.result == 3:  # UNSUPPORTED: not --scripted, or a vehicle without run resets
+            raise LiveTargetError(url, f"the vehicle refuses run resets: {e}") from None
+        now = v.run_status()
+        if now is not None and now["state"] == "flying" and now["run_end_s"] is None:
+            # a run without an end (MISSION_START before any reset) never becomes resettable
+            raise LiveTargetError(url, f"the vehicle cannot be reset now: {e}") from None
+        raise RuntimeError(f"{url}: run reset refused: {e}") from None
+    tid = st["transfer_id"]
+    tel = _LiveTelemetry()
+    removers = tel.attach(v)
+    sent: list[tuple[str, str, float, int]] = []
+    try:
+        for name, hz in LIVE_STREAM_RATES.items():
+            v.param_set(name, hz)
+        for onset, ch, kind, params in (r for seg in reqs for r in seg):
+            sent.append((ch, kind, onset, v.inject_fault(ch, kind, **params)))
+        # the reset emptied the schedule: segment i must be the batch run's segment i (its
+        # index seeds its noise); injected at t = 0, no onset can have been moved
+        ids = [seg for *_, seg in sent]
+        if ids != list(range(len(ids))):
+            raise RuntimeError(f"fault segments got ids {ids}; expected 0..{len(ids) - 1}")
+        v.command(CMD_MISSION_START, name="MISSION_START")
+        end = v.wait_run_end(tid, timeout=max(deadline - time.monotonic(), 0.1))
+    except TimeoutError:
+        raise TimeoutError(f"live run over {timeout_s:g} s") from None
+    finally:
+        for r in removers:
+            r()
+    if end["faults"] != len(sent):
+        raise RuntimeError(f"{len(sent)} fault segments injected, the run had {end['faults']}")
+    div_at = None if end["diverged_s"] is None else round(end["diverged_s"], 6)
+    n_ticks = sc.n_steps
+    n_score = n_ticks if div_at is None else min(n_ticks, round(div_at / sc.dt_s))
+    sc_out = live_score(tel, sc, n_score, p["metrics"])
+    return {
+        **sc_out,
+        "diverged_at_s": div_at if (div_at is not None and div_at <= sc.duration_s) else None,
+        "faults_sent": len(sent),
+        "link": {
+            "rx_messages": v.stats["rx_messages"] - rx0,
+            "seq_lost": v.stats["seq_lost"] - lost0,
+        },
+        "sim_s": sc.duration_s,
+    }
+
+
 def run_live_unit(
     p: dict[str, Any],
     speed: str = DEFAULT_LIVE_SPEED,
     timeout_s: float = DEFAULT_LIVE_TIMEOUT_S,
+    target: Any = None,
 ) -> list[dict[str, Any]]:
-    """Fly a unit's seeds live, one vehicle process at a time; records like :func:`run_unit`
-    plus ``mode: "live"``, ``samples`` (telemetry samples scored), ``faults_sent`` and ``link``
-    (messages received, sequence gaps). A run that fails becomes an ``error`` record."""
+    """Fly a unit's seeds live, one at a time: each on a fresh vehicle process, or, with
+    ``target`` (a connected client of a running vehicle), each on that vehicle after a run
+    reset. Records like :func:`run_unit` plus ``mode: "live"``, ``live_target`` (the URL or
+    ``"spawn"``), ``samples`` (telemetry samples scored), ``faults_sent`` and ``link``
+    (messages received, sequence gaps). A run that fails becomes an ``error`` record; a
+    :class:`LiveTargetError` stops the campaign."""
     out = []
     for s in p["seeds"]:
         t0 = time.perf_counter()
         r = _base_record(p, s)
         r["mode"] = "live"
+        r["live_target"] = "spawn" if target is None else target.url
         try:
-            res = fly_live(p, s, speed=speed, timeout_s=timeout_s)
+            if target is None:
+                res = fly_live(p, s, speed=speed, timeout_s=timeout_s)
+            else:
+                res = fly_live_target(target, p, s, timeout_s=timeout_s)
+        except LiveTargetError:
+            raise
         except Exception as e:  # recorded, the campaign goes on
             r.update(status="error", error=f"{type(e).__name__}: {e}", outcome="error")
         else:
@@ -1884,22 +2338,25 @@ def run_live_unit(
 
 
 class _LiveExecutor:
-    """Flies units live, one run at a time, in this process (each run is a vehicle process)."""
+    """Flies units live, one run at a time, in this process: each run a vehicle process, or
+    each on the running vehicle ``target`` (a connected client, closed by :meth:`close`)."""
 
-    def __init__(self, speed: str, timeout_s: float) -> None:
+    def __init__(self, speed: str, timeout_s: float, target: Any = None) -> None:
         self.slots = 1
         self.speed = speed
         self.timeout_s = timeout_s
+        self.target = target
 
     def submit(self, payload: dict) -> Any:
         return payload
 
     def wait_any(self, pending: list) -> tuple[list, list]:
         p = pending[0]
-        return [(p, run_live_unit(p, self.speed, self.timeout_s))], pending[1:]
+        return [(p, run_live_unit(p, self.speed, self.timeout_s, self.target))], pending[1:]
 
     def close(self, cancel: bool = False) -> None:
-        pass
+        if self.target is not None:
+            self.target.close()
 
 
 # ---- benchmark ----------------------------------------------------------------------------------
@@ -1998,7 +2455,21 @@ def configure_campaign_parser(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="URL",
         help="fly each run live over MAVLink: 'spawn' (or udp://127.0.0.1:0) starts a fresh "
-        "vehicle process per run on a free loopback port",
+        "vehicle process per run on a free loopback port; udp://HOST:PORT (where the campaign "
+        "listens) or zenoh://... flies every run on a running `quadftc vehicle --scripted "
+        "--start-paused`, reset before each run",
+    )
+    p.add_argument(
+        "--live-sysid",
+        type=int,
+        default=1,
+        help="with --live URL: the running vehicle's MAVLink system id (default 1)",
+    )
+    p.add_argument(
+        "--live-signing-key",
+        metavar="FILE",
+        default=None,
+        help="with --live URL: the vehicle's signing key file (64 hex digits or 32 bytes)",
     )
     p.add_argument(
         "--live-speed",
@@ -2019,9 +2490,12 @@ def configure_campaign_parser(p: argparse.ArgumentParser) -> None:
 
 
 def run_campaign_command(args: argparse.Namespace) -> int:
-    """``quadftc campaign``: 0 every run recorded without error, 1 some runs raised (recorded),
-    2 bad input (also ``--live`` with a running vehicle's URL), 130 interrupted (finish with
-    ``--resume``)."""
+    """``quadftc campaign``: 0 every run recorded without error, 1 some runs raised (recorded)
+    or were lost with their worker (``--resume`` flies those), 2 bad input (also ``--live``
+    with a URL where no resettable vehicle answers, an unwritable or full output folder at
+    the start), 74
+    stopped because results could not be written in flight (every line on disk is whole:
+    ``--resume``), 130 interrupted (finish with ``--resume``)."""
     err = sys.stderr
     try:
         c = load_campaign(args.file)
@@ -2044,6 +2518,8 @@ def run_campaign_command(args: argparse.Namespace) -> int:
             live=args.live,
             live_speed=getattr(args, "live_speed", DEFAULT_LIVE_SPEED),
             live_timeout_s=getattr(args, "live_timeout", DEFAULT_LIVE_TIMEOUT_S),
+            live_sysid=getattr(args, "live_sysid", 1),
+            live_signing_key=_live_key(getattr(args, "live_signing_key", None)),
         )
     except ConfigError as e:
         print(f"error: {e}", file=err)
@@ -2054,6 +2530,8 @@ def run_campaign_command(args: argparse.Namespace) -> int:
             file=err,
         )
         return EXIT_INTERRUPTED
+    if r.stopped:
+        print(f"error: {r.stopped}", file=err)
     rate = (
         f"{r.runs_per_s:.1f} runs/s, {r.sim_s / r.wall_s:.0f} simulated s per wall s"
         if (r.wall_s > 0 and r.ran)
@@ -2061,14 +2539,19 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     )
     print(
         f"campaign {c.name}: {r.ran} run(s) in {r.wall_s:.1f} s ({rate}); {r.skipped} already "
-        f"recorded; {r.errors} failed, {r.diverged} diverged; "
+        f"recorded; {r.errors} failed, {r.diverged} diverged"
+        + (f"; {r.lost} lost with their worker" if r.lost else "")
+        + (f"; {r.retried} lost run(s) flown again" if r.retried else "")
+        + "; "
         + ("complete" if r.complete else f"incomplete ({r.planned} planned): --resume finishes it"),
         file=sys.stdout,
     )
     print(f"  results {r.results}", file=sys.stdout)
     if r.report:
         print(f"  report  {r.report}", file=sys.stdout)
-    return EXIT_RUN_ERRORS if r.errors else EXIT_OK
+    if r.stopped_by == "storage":
+        return EXIT_STORAGE
+    return EXIT_RUN_ERRORS if (r.errors or r.lost or r.stopped) else EXIT_OK
 
 
 def configure_report_parser(p: argparse.ArgumentParser) -> None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import statistics
 import time
 from collections.abc import Sequence
@@ -36,6 +37,7 @@ from ground_station.campaign import (
     PLAN_FILE,
     RESULTS_FILE,
     RMSE_NAMES,
+    check_inside,
     fmt_value,
     load_plan,
     read_results,
@@ -678,6 +680,19 @@ def _summary_csv(summary: Sequence[dict[str, Any]], path: Path) -> None:
             w.writerow(row)
 
 
+def _figure_name(stem: str, used: set[str]) -> str:
+    """A figure's file name from a stem holding names from the campaign file (sweep parameter
+    names): anything but letters, digits, ``-`` and ``_`` becomes ``_`` (no ``/``, no ``..``),
+    made unique among ``used``."""
+    base = re.sub(r"[^A-Za-z0-9_-]", "_", stem)[:100]
+    name, k = base, 1
+    while name in used:
+        k += 1
+        name = f"{base}_{k}"
+    used.add(name)
+    return name + ".png"
+
+
 def write_report(
     out_dir: str | Path, *, worst: int = 3, report_dir: str | Path | None = None
 ) -> Path:
@@ -694,9 +709,10 @@ def write_report(
     if plan.get("variants"):
         hashes = {v["id"]: v["hash"] for v in plan["variants"]}
         records = [r for r in records if hashes.get(r["variant"]) == r.get("hash")]
-    if report_dir is None:
-        sub = safe_relative(plan.get("report_dir", "report"), str(out_dir / PLAN_FILE), "report")
-        rdir = out_dir / sub
+    if report_dir is None:  # from the plan, i.e. the campaign file: kept inside the folder
+        src = str(out_dir / PLAN_FILE)
+        sub = safe_relative(plan.get("report_dir", "report"), src, "report_dir")
+        rdir = check_inside(out_dir, out_dir / sub, src, "report_dir")
     else:
         rdir = Path(report_dir)
     rdir.mkdir(parents=True, exist_ok=True)
@@ -754,6 +770,7 @@ def write_report(
         )
     )
     kinds = {n: k for v in plan.get("variants", []) for n, k in v.get("kinds", {}).items()}
+    used: set[str] = set()
     for name in names:
         env = envelope_cells(records, plan, name)
         if not env["rows"]:
@@ -765,7 +782,7 @@ def write_report(
             else f"Sweep of {name} per controller"
         )
         xl = {"fault_scale": f"{name} (× the nominal magnitude)"}.get(kind, name)
-        p = heat_map(env, rdir / f"envelope_{name}.png", title, xl)
+        p = heat_map(env, rdir / _figure_name(f"envelope_{name}", used), title, xl)
         figs_env.append(
             (
                 "fig",

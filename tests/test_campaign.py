@@ -400,11 +400,16 @@ def _args(configure, argv):
 
 
 def test_live_mode_is_refused(tmp_path, capsys):
+    # --live URL with no vehicle behind it: exit 2 before any output, naming the URL and what
+    # it needs (a running vehicle is reset before each run: tests/test_campaign_live.py)
+    from link.transport import free_port
+
     camp = _write(tmp_path, BASE)
-    a = _args(C.configure_campaign_parser, [str(camp), "--live", "udp://127.0.0.1:14550"])
+    url = f"udp://127.0.0.1:{free_port()}"
+    a = _args(C.configure_campaign_parser, [str(camp), "--live", url, "--live-timeout", "1"])
     assert C.run_campaign_command(a) == 2
     err = capsys.readouterr().err
-    assert "--live spawn" in err
+    assert url in err and "--scripted --start-paused" in err and "--live spawn" in err
     assert not (tmp_path / "campaign-results").exists()
 
 

@@ -10,16 +10,34 @@ metric), in float32, with the fault parameters and onsets sent as float32 over t
 a few per cent (measured on this campaign: tracking <= 0.3 %, FE <= 1.5 %, both at the
 smallest quantities). Bound: |live - batch| <= REL * batch + ABS, with REL = 5 %, and ABS a
 floor (1e-5 rad or m, 1e-4 in the fault channels' units) for quantities near zero.
+
+``--live udp://HOST:PORT`` flies every run on one running vehicle, reset before each run
+(firmware_sim/reset.py): those runs must equal spawn mode's exactly (the same state log bit for
+bit, the same telemetry, hence the same record) and so agree with batch within the same bound.
 """
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
+import zlib
 
+import numpy as np
 import pytest
 
+from firmware_sim import vehicle as V
+from firmware_sim.node import MavNode
+from firmware_sim.reset import CHUNK_BYTES, CMD_RUN_RESET, seed_params
+from firmware_sim.scenario import paper_scenario_path, parse_scenario, read_toml
+from firmware_sim.sim import Simulation
 from ground_station import campaign as C
+from ground_station.client import CommandRejected, CommandTimeout, Vehicle
+from ground_station.demo import ROOT, stop_vehicle
+from link.mavlink import Codec, dialect
+from link.transport import free_port
+
+mav = dialect()
 
 CAMPAIGN = """
 name = "live-small"
@@ -51,19 +69,26 @@ def _write(tmp_path, text=CAMPAIGN):
     return p
 
 
-def test_live_url_of_a_running_vehicle_is_refused(tmp_path):
-    camp = _write(tmp_path)
-    r = subprocess.run(
-        [sys.executable, "-m", "ground_station.cli", "campaign", str(camp), "--live",
-         "udp://127.0.0.1:14550", "--out", str(tmp_path / "o"), "--quiet"],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    assert r.returncode == 2
-    assert "--live spawn" in r.stderr and "reset" in r.stderr
-    with pytest.raises(C.ConfigError, match="reset"):
-        C.check_live_url("udp://127.0.0.1:14550")
+def test_live_urls(tmp_path):
     assert C.check_live_url("spawn") == "spawn"
     assert C.check_live_url("udp://127.0.0.1:0") == "spawn"
+    assert C.check_live_url("udp://127.0.0.1:14550") == "udp://127.0.0.1:14550"
+    assert C.check_live_url("zenoh://tcp/127.0.0.1:7447/1") == "zenoh://tcp/127.0.0.1:7447/1"
+    for bad in ("udp://127.0.0.1", "tcp://127.0.0.1:5760", "vehicle"):
+        with pytest.raises(C.ConfigError, match="live"):
+            C.check_live_url(bad)
+    # nobody at the URL: exit 2 before any output, naming the URL and what is needed
+    camp = _write(tmp_path)
+    url = f"udp://127.0.0.1:{free_port()}"
+    r = subprocess.run(
+        [sys.executable, "-m", "ground_station.cli", "campaign", str(camp), "--live", url,
+         "--live-timeout", "1", "--out", str(tmp_path / "o"), "--quiet"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert url in r.stderr and "no HEARTBEAT" in r.stderr
+    assert "--scripted --start-paused" in r.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_toml_round_trip_of_a_variant():
@@ -111,3 +136,250 @@ def test_live_and_batch_agree(tmp_path):
                 assert abs(got - want) <= REL * want + floor, (lv["seed"], group, q, got, want)
         assert set(lv) >= set(b) - set(C.TIMING_FIELDS)
     print(f"\nlive vs batch, worst relative difference: {worst}")
+
+
+# ---- run resets: a running vehicle flown run after run (--live udp://HOST:PORT) -----------------
+def _doc(n: int, controller: str, duration: float) -> dict:
+    doc, _ = read_toml(paper_scenario_path(n))
+    doc = C.live_vehicle_doc(doc, controller)
+    doc["duration_s"] = duration
+    return doc
+
+
+def _cfg(sc, seed):
+    return V.VehicleConfig(
+        scenario=sc, seed=seed, speed=0.0, gcs_udp=("127.0.0.1", 9), api_udp=None,
+        bind_gcs=("127.0.0.1", 0), bind_api=None, scripted=True, start_paused=True,
+    )  # fmt: skip
+
+
+class _Gcs:
+    """Delivers messages to a node in this process through real encode and parse."""
+
+    def __init__(self, node):
+        self.node, self.tx, self.rx = node, Codec(255, 190), Codec(1, 1)
+        self.acks = []
+        self.node.reply = lambda lk, *msgs: self.acks.extend(msgs)
+
+    def send(self, msg):
+        for m in self.rx.parse(self.tx.encode(msg)):
+            self.node.handle(self.node.links[0], m)
+
+    def upload(self, text: bytes, tid: int, skip: int | None = None) -> None:
+        n = -(-len(text) // CHUNK_BYTES)
+        for i in range(n):
+            if i == skip:
+                continue
+            c = text[i * CHUNK_BYTES : (i + 1) * CHUNK_BYTES]
+            data = list(c.ljust(CHUNK_BYTES, b"\0"))
+            self.send(mav.MAVLink_qftc_scenario_chunk_message(1, 1, tid, i, n, len(c), data))
+
+    def reset(self, text: bytes, tid: int, seed, run_s=0.0, crc=None):
+        crc = zlib.crc32(text) if crc is None else crc
+        lo, hi = seed_params(seed)
+        self.acks.clear()
+        p = (tid, lo, hi, len(text), crc & 0xFFFF, crc >> 16, run_s)
+        self.send(mav.MAVLink_command_long_message(1, 1, CMD_RUN_RESET, 0, *p))
+        ack = next(m for m in self.acks if m.get_type() == "COMMAND_ACK")
+        status = next(m for m in self.acks if m.get_type() == "QFTC_RUN_STATUS")
+        return int(ack.result), status
+
+
+def test_reset_equals_a_fresh_vehicle():
+    """In one process: a vehicle reset to another scenario, controller and seed steps bit for
+    bit like a vehicle built fresh with them; refused resets change nothing."""
+    d1, d2 = _doc(1, "absmc", 8.0), _doc(3, "pid", 2.0)
+    text = C.toml_dumps(d2).encode()
+    veh = V.Vehicle(_cfg(parse_scenario(d1, "a"), 0))
+    node = MavNode(veh)
+    try:
+        veh.attach_node(node)
+        g = _Gcs(node)
+        g.upload(text, 7, skip=1)  # a chunk lost: FAILED, nothing changed
+        res, st = g.reset(text, 7, 5)
+        assert res == V.RESULT_FAILED and st.run == 0 and veh.seed == 0
+        g.upload(text, 7)
+        res, _ = g.reset(text, 7, 5, crc=zlib.crc32(text) ^ 1)  # corrupted: FAILED
+        assert res == V.RESULT_FAILED and veh.sim.controller == "absmc"
+        bad = text.replace(b'type = "pid"', b'type = "nope"')
+        g.upload(bad, 8)
+        res, _ = g.reset(bad, 8, 5)  # a bad document: DENIED, the key named
+        assert res == V.RESULT_DENIED and veh.sim.controller == "absmc"
+        said = " ".join(t for _, t in veh.events)
+        assert "controller.type" in said and "nope" in said
+        g.upload(text, 9)
+        res, st = g.reset(text, 9, 5, run_s=2.2)
+        assert res == V.RESULT_ACCEPTED, " ".join(t for _, t in veh.events)
+        assert (st.run, st.transfer_id, st.seed, st.state) == (1, 9, 5, 1)
+        assert st.run_end_usec == 2_200_000 and st.time_usec == 0
+        assert veh.paused and veh.sim.k == 0 and veh.sim.controller == "pid"
+        assert veh.run_end_k == 2200
+        fresh = V.Vehicle(_cfg(parse_scenario(d2, "b"), 5))
+        assert sorted(set(vars(veh)) ^ set(vars(fresh))) == ["run_end_k"]
+        assert veh.params.values == fresh.params.values
+        veh.paused = fresh.paused = False
+        for _ in range(1500):
+            veh.tick()
+            fresh.tick()
+        np.testing.assert_array_equal(veh.sim.x, fresh.sim.x)
+        np.testing.assert_array_equal(veh.sim.est, fresh.sim.est)
+        np.testing.assert_array_equal(veh.last_row, fresh.last_row)
+        res, st = g.reset(text, 9, 6)  # flying a run with an end: TEMPORARILY_REJECTED
+        assert res == V.RESULT_TEMP_REJECTED and st.state == 2 and veh.sim.k == 1500
+    finally:
+        node.close()
+        veh.close()
+
+
+def _start_vehicle(tmp_path, port, *extra):
+    out = open(tmp_path / f"vehicle-{port}.out", "w")  # closed by the caller
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "firmware_sim", "--gcs-udp", f"127.0.0.1:{port}",
+           "--bind-gcs", "0", "--no-api", *extra]  # fmt: skip
+    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT), out
+
+
+RESET_CAMPAIGN = """
+name = "live-reset"
+controllers = ["absmc", "absmc-nofe"]
+seeds = [3]
+scenario_overrides = { duration_s = 4.0 }
+
+[[scenarios]]
+id = "s1w"
+path = "paper:1"
+faults = [
+  { channel = "fa1", type = "bias", value = 2.0, start_s = 1.5, end_s = 3.0 },
+  { channel = "fa4", type = "noise", mean = 0.02, std = 0.02, hold_s = 0.05, start_s = 2.0 },
+  { channel = "fs4", type = "drift", rate = 0.05, start_s = 2.5 },
+  { channel = "fa1", type = "noise", mean = 0.05, std = 0.05, hold_s = 0.05, start_s = 0.0 },
+]
+"""
+
+
+@pytest.mark.slow
+def test_running_vehicle_flies_a_campaign(tmp_path):
+    """One vehicle process flies two different runs (controllers absmc, absmc-nofe) through
+    ``--live udp://127.0.0.1:PORT``, reset before each: each run's 1 kHz state log equals the
+    same run on a fresh vehicle (spawn mode) bit for bit, its record equals spawn mode's and
+    agrees with batch. Then: a reset while flying is refused, a bad document is refused naming
+    the key and the vehicle flies on, and another seed flies through a new connection."""
+    camp = _write(tmp_path, RESET_CAMPAIGN)
+    c = C.load_campaign(camp)
+    rb = C.run_campaign(c, tmp_path / "batch", progress=False, report=False)
+    assert rb.complete and rb.errors == 0
+    port = free_port()
+    url = f"udp://127.0.0.1:{port}"
+    logdir = tmp_path / "vlog"
+    proc, out = _start_vehicle(
+        tmp_path, port, "--scripted", "--start-paused", "--speed", "2", "--log", str(logdir)
+    )
+    try:
+        rl = C.run_campaign(c, tmp_path / "live", live=url, progress=False, report=False)
+        assert rl.complete and rl.errors == 0, C.read_results(rl.results)
+        live = {r["controller"]: r for r in C.read_results(rl.results)}
+        batch = {r["controller"]: r for r in C.read_results(rb.results)}
+        plan = json.loads((tmp_path / "live" / C.PLAN_FILE).read_text())
+        assert plan["mode"] == "live" and plan["live_target"] == url
+        # the same runs on fresh vehicle processes (spawn mode), keeping their logs
+        variants = C.expand_variants(c)
+        for i, u in enumerate(C.plan_units(c, variants, set(), 1), start=1):
+            p = u.payload(c.metrics, c.fail_above, None)
+            spawned = C.fly_live(p, 3, speed="2", workdir=tmp_path / f"spawn{i}")
+            lv, b = live[u.controller], batch[u.controller]
+            assert lv["status"] == "ok" and lv["mode"] == "live" and lv["live_target"] == url
+            assert lv["faults_sent"] == 4 and lv["link"]["seq_lost"] == 0
+            assert lv["samples"] == spawned["samples"] == {"rmse": 200, "angles": 200, "fe": 200}
+            for group in ("rmse", "fe_rmse", "fe_rmse_lumped"):
+                assert lv[group] == spawned[group], group  # the very same telemetry
+            for group, floor in (("rmse", ABS_TRACK), ("fe_rmse", ABS_FE)):
+                for q, want in b[group].items():
+                    assert abs(lv[group][q] - want) <= REL * want + floor, (group, q)
+            assert lv["diverged"] is b["diverged"] is False
+            mine = V.read_state_log(logdir / f"state-run{i:04d}.bin")
+            fresh = V.read_state_log(tmp_path / f"spawn{i}" / "vehicle")
+            assert mine["header"].item()["run"] == i
+            for name in ("t", "x", "y", "fa", "fs", "u", "omega", "est", "ref", "ctrl", "k"):
+                np.testing.assert_array_equal(mine[name], fresh[name], err_msg=name)
+        # refusals, on the same vehicle, through a new connection
+        doc = C.toml_dumps(_doc(1, "absmc", 1.0))
+        with Vehicle.connect(url, timeout=10) as v:
+            st = v.reset_run(doc, 11, 1.0)
+            assert (st["state"], st["seed"], st["run"]) == ("paused", 11, 3)
+            v.command(C.CMD_MISSION_START)
+            with pytest.raises(CommandRejected) as e:
+                v.reset_run(doc, 12, 1.0)
+            assert e.value.result == 1 and "flying" in str(e.value)  # TEMPORARILY_REJECTED
+            end = v.wait_run_end(st["transfer_id"], timeout=60)
+            assert end["state"] == "ended" and end["time_s"] == pytest.approx(1.0)
+            with pytest.raises(CommandRejected) as e:
+                v.reset_run(doc.replace("duration_s = 1.0", "duration_s = -1.0"), 12)
+            assert e.value.result == 2 and "duration_s" in str(e.value)  # DENIED, key named
+            assert v.run_status()["run"] == 3  # unchanged
+            # the document's own faults act as with --scenario; a divergence ends the run at
+            # the tick batch mode diverges at
+            ddoc = _doc(1, "absmc", 3.0)
+            ddoc["faults"] = [{"channel": "fa1", "type": "stuck", "value": 3.0,
+                               "units": "input", "start_s": 0.5}]  # fmt: skip
+            st = v.reset_run(C.toml_dumps(ddoc), 12, 3.0)
+            assert (st["state"], st["seed"], st["run"], st["faults"]) == ("paused", 12, 4, 1)
+            v.command(C.CMD_MISSION_START)
+            end = v.wait_run_end(st["transfer_id"], timeout=60)
+            want = Simulation(parse_scenario(ddoc, "d"), seeds=[12]).run().diverged_at_s[0]
+            assert end["state"] == "diverged" and 0.5 < want < 3.0
+            assert end["diverged_s"] == pytest.approx(want, abs=1e-9) == end["time_s"]
+    finally:
+        stop_vehicle(proc)
+        out.close()
+    events = [json.loads(x) for x in (logdir / "events.jsonl").read_text().splitlines()]
+    resets = [e for e in events if e["event"] == "run_reset"]
+    assert [e["seed"] for e in resets] == [3, 3, 11, 12]
+    assert [e["controller"] for e in resets[:2]] == ["absmc", "absmc-nofe"]
+    ends = [e["outcome"] for e in events if e["event"] == "run_end"]
+    assert ends == ["ended", "ended", "ended", "diverged"]
+
+
+@pytest.mark.slow
+def test_vehicles_that_cannot_be_reset(tmp_path):
+    """A vehicle without --scripted: the campaign stops at once, naming the URL and what is
+    needed. A signed vehicle: an unsigned reset is ignored, a signed one accepted; once it
+    flies a run without an end, the campaign stops at once too."""
+    camp = _write(tmp_path, RESET_CAMPAIGN)
+    port = free_port()
+    url = f"udp://127.0.0.1:{port}"
+    proc, out = _start_vehicle(tmp_path, port, "--speed", "max")
+    try:
+        with pytest.raises(C.ConfigError) as e:
+            C.run_campaign(camp, tmp_path / "o", live=url, progress=False, report=False)
+        msg = str(e.value)
+        assert url in msg and "refuses run resets" in msg and "--scripted --start-paused" in msg
+        assert C.read_results(tmp_path / "o" / C.RESULTS_FILE) == []
+    finally:
+        stop_vehicle(proc)
+        out.close()
+    key = bytes(range(32))
+    (tmp_path / "key").write_text(key.hex())
+    port = free_port()
+    url = f"udp://127.0.0.1:{port}"
+    proc, out = _start_vehicle(
+        tmp_path, port, "--scripted", "--start-paused", "--signing-key", str(tmp_path / "key")
+    )
+    doc = C.toml_dumps(_doc(1, "absmc", 1.0))
+    try:
+        with Vehicle.connect(url, timeout=20) as v:  # heartbeats are accepted unsigned
+            with pytest.raises(CommandTimeout):
+                v.reset_run(doc, 1, 1.0, timeout=2.0)
+        with Vehicle.connect(url, timeout=20, signing_key=key) as v:
+            st = v.reset_run(doc, 1, 1.0)
+            assert (st["state"], st["seed"], st["run"]) == ("paused", 1, 1)
+            v.command(C.CMD_MISSION_START)
+            v.wait_run_end(st["transfer_id"], timeout=60)
+            v.command(C.CMD_MISSION_START)  # resumed without a reset: a run without an end
+        with pytest.raises(C.ConfigError) as e:
+            C.run_campaign(camp, tmp_path / "o2", live=url, live_signing_key=key,
+                           progress=False, report=False)  # fmt: skip
+        assert url in str(e.value) and "cannot be reset now" in str(e.value)
+        assert "--scripted --start-paused" in str(e.value)
+    finally:
+        stop_vehicle(proc)
+        out.close()
