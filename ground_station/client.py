@@ -996,7 +996,11 @@ class Vehicle:
 
     def link_quality(self) -> dict[str, Any]:
         """``{"rx_rate_hz"`` (messages from the vehicle over the last 2 s), ``"seq_lost"``,
-        ``"loss_percent"``, ``"heartbeat_age_s"``, ``"alive"``}``."""
+        ``"loss_percent"``, ``"heartbeat_age_s"``, ``"alive"``}``, and over Zenoh also
+        ``"transport"``: the transport's :meth:`~link.zenoh_link.ZenohTransport.link_status`
+        (outages, reconnects, samples lost). ``seq_lost`` counts gaps in MAVLink's 8-bit
+        sequence numbers, so it cannot count an outage of more than 255 messages: use
+        ``transport`` for those."""
         with self._state:
             n = len(self._rate_window)
             span = (self._rate_window[-1] - self._rate_window[0]) if n > 1 else 0.0
@@ -1009,6 +1013,11 @@ class Vehicle:
             "loss_percent": 100.0 * lost / (got + lost) if got + lost else 0.0,
             "heartbeat_age_s": hb,
             "alive": hb is not None and hb < 3.0,
+            **(
+                {"transport": self.transport.link_status()}
+                if hasattr(self.transport, "link_status")
+                else {}
+            ),
         }
 
     # ---- commands --------------------------------------------------------------------------

@@ -192,6 +192,11 @@ class LiveDisplay:
             + (f"NED {pos[0]:+.2f} {pos[1]:+.2f} {pos[2]:+.2f}  " if pos else "")
             + (f"faults {fs['n_active']}  " if fs else "")
             + f"rx {lq['rx_rate_hz']:.0f}/s lost {lq['seq_lost']}"
+            + (
+                f" outages {lq['transport']['disconnects']} (lost {lq['transport']['lost']})"
+                if "transport" in lq
+                else ""
+            )
             + (f"  rtf {ls['rtf']:.2f}" if ls else "")
             + "".join(f"  | {x}" for x in extra)
             + "\n"

@@ -137,6 +137,8 @@ def test_router_killed_and_restarted_under_a_flying_vehicle(tmp_path: Path) -> N
             gcs.wait_disarmed(60)
             final = zt.link_status()
             seq_lost = gcs.stats["seq_lost"]
+            lq = gcs.link_quality()  # what `quadftc gcs watch` shows: the transport's counts
+            assert lq["transport"]["disconnects"] == 3 and lq["transport"]["connected"]
         assert _stop(veh) == 0
     finally:
         _stop(veh)
