@@ -74,7 +74,7 @@ from pymavlink import mavutil  # noqa: E402
 import link.mavlink as lm  # noqa: E402
 from firmware_sim import vehicle as V  # noqa: E402
 from firmware_sim.model import faults as F  # noqa: E402
-from firmware_sim.node import CHANNELS, MavNode  # noqa: E402
+from firmware_sim.node import CHANNELS, HANDLED_MESSAGES, MavNode  # noqa: E402
 
 mav = lm.dialect()
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,7 +85,7 @@ TRACED = {
     str(ROOT / "firmware_sim" / "vehicle.py"),
     str(ROOT / "firmware_sim" / "model" / "faults.py"),
     str(ROOT / "link" / "mavlink.py"),
-    str(ROOT / "firmware_sim" / "reset.py"),  # run resets (absent before issue 8's reset work)
+    str(ROOT / "firmware_sim" / "reset.py"),  # run resets
     str(Path(lm.MODULE_PATH).resolve()),
 }
 #: files whose line coverage is reported: name -> (path, class or None for the whole file)
@@ -142,29 +142,8 @@ INT_RANGES = {
     "uint64_t": (0, 2**64 - 1),
 }
 KNOWN_COMMANDS = (16, 20, 21, 22, 176, 183, 300, 400, 420, 511, 512, 520, 31000, 0, 65535, 54000)
-HANDLED = (
-    "HEARTBEAT",
-    "COMMAND_LONG",
-    "COMMAND_INT",
-    "PARAM_REQUEST_LIST",
-    "PARAM_REQUEST_READ",
-    "PARAM_SET",
-    "MISSION_REQUEST_LIST",
-    "MISSION_REQUEST_INT",
-    "MISSION_REQUEST",
-    "MISSION_COUNT",
-    "MISSION_ITEM_INT",
-    "MISSION_ITEM",
-    "MISSION_CLEAR_ALL",
-    "MISSION_SET_CURRENT",
-    "SET_POSITION_TARGET_LOCAL_NED",
-    "TIMESYNC",
-    "PING",
-    "QFTC_FAULT_INJECT",
-    "QFTC_FAULT_CLEAR",
-    "SETUP_SIGNING",
-    *(["QFTC_SCENARIO_CHUNK"] if "QFTC_SCENARIO_CHUNK" in lm.MSG_IDS else []),  # run resets
-)
+#: every message the vehicle handles (firmware_sim/node.py), in a fixed order for seeded runs
+HANDLED = tuple(sorted(HANDLED_MESSAGES))
 #: decoded but not handled by the vehicle (must be ignored harmlessly)
 UNHANDLED = ("ATTITUDE", "SYSTEM_TIME", "REQUEST_DATA_STREAM", "COMMAND_ACK", "STATUSTEXT")
 CLASSES = {cls.msgname: cls for cls in mav.mavlink_map.values()}

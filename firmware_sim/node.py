@@ -114,9 +114,9 @@ MISSION_RETRY_S, MISSION_RETRIES = 0.25, 8
 
 SL = K.LOG_SLICES
 
-# ---- rejected inputs (issue 8) -----------------------------------------------------------------
+# ---- rejected inputs -----------------------------------------------------------------
 #: messages with target_system/target_component that the handlers below serve
-_TARGETED = frozenset(
+TARGETED_MESSAGES = frozenset(
     {
         "COMMAND_LONG",
         "COMMAND_INT",
@@ -138,6 +138,8 @@ _TARGETED = frozenset(
         "QFTC_SCENARIO_CHUNK",
     }
 )
+#: every message the vehicle handles: the targeted ones and the broadcast HEARTBEAT, TIMESYNC, PING
+HANDLED_MESSAGES = TARGETED_MESSAGES | {"HEARTBEAT", "TIMESYNC", "PING"}
 #: an ``input_reject`` record per reason at most this often [s of wall time]
 REJECT_LOG_PERIOD_S = 1.0
 #: a STATUSTEXT summary of new rejections at most this often [s of wall time]
@@ -173,7 +175,7 @@ _CMD_REJECT = {
     4: "command_failed",
 }
 
-# ---- receive bounds (issue 8): a flood must never starve the 1 kHz loop ------------------------
+# ---- receive bounds: a flood must never starve the 1 kHz loop ------------------------
 #: at most this many datagrams are read from one link per poll (one poll per tick); the rest wait
 #: in the socket's receive buffer (the kernel drops what overflows it, as a full radio link would)
 MAX_RX_PER_POLL = 256
@@ -285,7 +287,7 @@ class MavNode:
         self._warned: set[str] = set()
         self._fault_acks: dict[tuple, Any] = {}
         self.signing_rejections = 0
-        self._init_rejections()  # input validation counters (issue 8)
+        self._init_rejections()  # input validation counters
         #: receive counters over all links: ``datagrams`` read, ``dropped`` (over the poll
         #: budget, never parsed), ``polls_at_cap`` (polls that read MAX_RX_PER_POLL from a link:
         #: more was waiting), ``unsigned``, ``bad_signature``, ``replay`` (signing rejections)
@@ -913,7 +915,7 @@ class MavNode:
             rr = self._run_reset = RunReset(self)
         return rr
 
-    # ---- rejected inputs (issue 8) ------------------------------------------------------------
+    # ---- rejected inputs ------------------------------------------------------------
     def _init_rejections(self) -> None:
         #: inputs the message handlers refused, by reason (see :data:`REJECT_REASONS`)
         self.rejections: dict[str, int] = {}
@@ -997,7 +999,7 @@ class MavNode:
             if m.get_srcSystem() != self.sysid:
                 self.veh.gcs_heartbeat()
             return
-        if t in _TARGETED and not self._for_us(m):
+        if t in TARGETED_MESSAGES and not self._for_us(m):
             self.reject(
                 "wrong_target",
                 t,

@@ -74,7 +74,7 @@ LAND_UNDERSHOOT_M = 0.2
 #: default home when --home is not given: PX4 SITL's (Zurich) [deg, deg, m AMSL]
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 
-# ---- input limits (issue 8): what a command, mission or setpoint may ask of the airframe -------
+# ---- input limits: what a command, mission or setpoint may ask of the airframe -------
 #: mission waypoints and offboard position setpoints stay within this horizontal distance of
 #: home [m] ...
 MAX_RANGE_M = 1000.0
@@ -203,7 +203,7 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 PARAM_INDEX: dict[str, int] = {p.name: i for i, p in enumerate(PARAMS)}
 
-# ---- controller and observer gains (issue 5) ---------------------------------------------------
+# ---- controller and observer gains ---------------------------------------------------
 #: ABSMC axis -> parameter infix (PX4's 16-character limit: QFTC_THE_DELTA is 14)
 ABSMC_AXIS_PARAM = {"phi": "PHI", "theta": "THE", "psi": "PSI", "x": "X", "y": "Y", "z": "Z"}
 #: ABSMC gain (absmc.GAIN_NAMES order) -> (suffix, min, max, description); ranges are wide
@@ -837,7 +837,7 @@ class Vehicle:
         self.stop_event = threading.Event()
         self.event("start", scenario=sc.name, seed=seed, speed=cfg.speed, scripted=self.scripted)
 
-    # ---- controller and observer parameters (issue 5) ----------------------------------------
+    # ---- controller and observer parameters ----------------------------------------
     @property
     def absmc_active(self) -> bool:
         """True when the active controller is an ABSMC variant (its gains are parameters)."""
@@ -1209,7 +1209,7 @@ class Vehicle:
         self.mission_current = 0
         return RESULT_ACCEPTED, ""
 
-    # ---- input limits (issue 8) -------------------------------------------------------------
+    # ---- input limits -------------------------------------------------------------
     @property
     def max_thrust_accel(self) -> float:
         """Specific thrust a trajectory or setpoint may ask for: THRUST_MARGIN times the

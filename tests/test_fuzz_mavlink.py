@@ -1,4 +1,4 @@
-"""Fuzzing the vehicle's MAVLink input (issue 8): the CI versions of ``benchmarks/fuzz.py``.
+"""Fuzzing the vehicle's MAVLink input: the CI versions of ``benchmarks/fuzz.py``.
 
 * a hypothesis test: valid frames of every message the vehicle handles, with any float32 (NaN,
   +-inf, denormals, extremes), any integer of the field's type and any target, through the real

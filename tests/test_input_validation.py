@@ -1,5 +1,5 @@
 """Bad parameters, commands, missions, setpoints and faults are refused with a clear reason and
-leave the vehicle as it was; a non-finite value anywhere in the loop trips the failsafe (issue 8).
+leave the vehicle as it was; a non-finite value anywhere in the loop trips the failsafe.
 
 Every test drives a real vehicle and its node in process, one UDP datagram at a time over
 127.0.0.1 (``benchmarks/fuzz.py``'s :class:`Target`: send, ``node.poll()``, two ticks,

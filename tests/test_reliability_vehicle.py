@@ -1,4 +1,4 @@
-"""The vehicle under load and killed processes (issue 8): a flood on its GCS port, a ground
+"""The vehicle under load and killed processes: a flood on its GCS port, a ground
 station killed in flight and restarted, the vehicle killed (SIGKILL) or stopped (SIGTERM,
 SIGINT) and its logs read back, an unwritable or full log folder.
 

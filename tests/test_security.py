@@ -1,4 +1,4 @@
-"""Link security (issue 8): every socket of the vehicle, the ground station and the Zenoh
+"""Link security: every socket of the vehicle, the ground station and the Zenoh
 router binds loopback unless told otherwise (read from /proc, per process), the vehicle's
 start banner says so; with ``--signing-key``, unsigned, wrongly signed and replayed commands and
 settings are rejected and counted, and the key never reaches a log or the terminal.
