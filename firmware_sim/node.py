@@ -472,8 +472,9 @@ class MavNode:
         :data:`MAX_PRIORITY_PER_POLL` per link) are, and the rest are dropped and counted in
         ``rx_stats["dropped"]``. So a flood costs the loop a bounded time per tick and a real
         command in it is still handled. The UDP partner (where streams go) moves only to the
-        sender of a datagram holding an accepted message (signed, when signing is on), just
-        before that datagram's messages are handled, so replies go to the sender."""
+        sender of a datagram holding a ground station's message (:meth:`_moves_partner`;
+        signed, when signing is on), just before that datagram's messages are handled, so
+        replies go to the sender."""
         st = self.rx_stats
         t_end = time.perf_counter() + POLL_BUDGET_S
         for lk in self.links:
@@ -517,9 +518,13 @@ class MavNode:
             except ValueError:
                 pass  # not whole MAVLink packets: nothing for the tlog
         msgs = lk.codec.parse(data)
-        if msgs and ep is not None and addr is not None:
-            if self.key is None or any(m.get_signed() for m in msgs):
-                ep.learn(addr)
+        if (
+            msgs
+            and ep is not None
+            and addr is not None
+            and any(self._moves_partner(m) for m in msgs)
+        ):
+            ep.learn(addr)
         for m in msgs:
             try:
                 self.handle(lk, m)
@@ -978,6 +983,19 @@ class MavNode:
         )
 
     # ---- dispatch ----------------------------------------------------------------------------
+    def _moves_partner(self, m: Any) -> bool:
+        """May this accepted message make its sender the UDP partner (where streams go)? Only
+        a ground station's: a HEARTBEAT of another system, or a message addressed to this
+        vehicle (COMMAND_*, PARAM_*, MISSION_*, setpoints, our fault messages). Telemetry of
+        other systems and commands to other systems never move it, so a flood of valid traffic
+        meant for others cannot take the streams. With signing on, the message must be signed."""
+        if self.key is not None and not m.get_signed():
+            return False
+        t = m.get_type()
+        if t == "HEARTBEAT":
+            return m.get_srcSystem() != self.sysid
+        return t in TARGETED_MESSAGES and self._for_us(m)
+
     def _for_us(self, m: Any) -> bool:
         ts = getattr(m, "target_system", 0)
         tc = getattr(m, "target_component", 0)

@@ -160,6 +160,59 @@ def test_poll_budget_drops_junk_but_handles_commands(tmp_path, monkeypatch):
     assert totals["dropped"] == 150 and totals["links"]["GCS"]["decoded"] >= 1
 
 
+def test_only_a_ground_stations_messages_move_the_streams(tmp_path):
+    """Valid traffic meant for others (another system's telemetry, a command to another
+    system) from another port never takes the streams; a ground station's HEARTBEAT or a
+    command addressed to this vehicle does (in process, within the poll budget)."""
+    port = free_port()
+    cfg = VehicleConfig(
+        speed=1.0,
+        gcs_udp=("127.0.0.1", port),
+        bind_gcs=("127.0.0.1", 0),
+        api_udp=None,
+        bind_api=None,
+        log_dir=tmp_path,
+    )
+    veh = Vehicle(cfg)
+    node = MavNode(veh)
+    veh.attach_node(node)
+    socks: list[socket.socket] = []
+    try:
+        addr = node.ports["GCS"]
+        ep = node.links[0].ep
+
+        def send_from_new_port(frame: bytes) -> tuple[str, int]:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+            s.sendto(frame, addr)
+            deadline = time.monotonic() + 5.0
+            before = node.rx_stats["datagrams"]
+            while node.rx_stats["datagrams"] == before and time.monotonic() < deadline:
+                node.poll()
+                time.sleep(0.001)
+            assert node.rx_stats["datagrams"] == before + 1
+            return s.getsockname()
+
+        other = lm.Codec(200, 1)
+        send_from_new_port(other.encode(mav.MAVLink_attitude_message(1, 0, 0, 0, 0, 0, 0)))
+        send_from_new_port(
+            other.encode(mav.MAVLink_command_long_message(42, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0))
+        )
+        assert ep.remote == ("127.0.0.1", port)  # neither moved it
+        gcs = lm.Codec(255, 190)
+        hb = gcs.encode(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # MAV_TYPE_GCS
+        moved = send_from_new_port(hb)
+        assert ep.remote == moved
+        cmd = gcs.encode(mav.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0))
+        moved = send_from_new_port(cmd)
+        assert ep.remote == moved
+    finally:
+        for s in socks:
+            s.close()
+        veh.close()
+
+
 @pytest.mark.slow
 def test_flood_every_real_command_is_answered(tmp_path):
     """3 s of 5000 junk/valid datagrams a second (at most 15000) from another process at a
