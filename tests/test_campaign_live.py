@@ -340,6 +340,35 @@ def test_running_vehicle_flies_a_campaign(tmp_path):
 
 
 @pytest.mark.slow
+def test_running_zenoh_vehicle_flies_a_campaign(tmp_path):
+    """The same reset campaign (one controller) through ``--live zenoh://tcp/HOST:PORT/1``:
+    a vehicle served over Zenoh (peer, listening on loopback) is reset for the run, flies it
+    and agrees with batch within the stated tolerance."""
+    text = RESET_CAMPAIGN.replace('["absmc", "absmc-nofe"]', '["absmc"]')
+    c = C.load_campaign(_write(tmp_path, text))
+    rb = C.run_campaign(c, tmp_path / "batch", progress=False, report=False)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    url = f"zenoh://{ep}/1"
+    proc, out = _start_vehicle(
+        tmp_path, free_port(), "--scripted", "--start-paused", "--speed", "2", "--zenoh", ep
+    )
+    try:
+        rl = C.run_campaign(c, tmp_path / "live", live=url, progress=False, report=False)
+        assert rl.complete and rl.errors == 0, C.read_results(rl.results)
+        (lv,) = C.read_results(rl.results)
+        (b,) = C.read_results(rb.results)
+        assert lv["status"] == "ok" and lv["mode"] == "live" and lv["live_target"] == url
+        assert lv["faults_sent"] == 4 and lv["diverged"] is b["diverged"] is False
+        assert lv["samples"]["rmse"] >= 190  # 200 at 50 Hz over 4 s, unless Zenoh dropped some
+        for group, floor in (("rmse", ABS_TRACK), ("fe_rmse", ABS_FE)):
+            for q, want in b[group].items():
+                assert abs(lv[group][q] - want) <= REL * want + floor, (group, q)
+    finally:
+        stop_vehicle(proc)
+        out.close()
+
+
+@pytest.mark.slow
 def test_vehicles_that_cannot_be_reset(tmp_path):
     """A vehicle without --scripted: the campaign stops at once, naming the URL and what is
     needed. A signed vehicle: an unsigned reset is ignored, a signed one accepted; once it
