@@ -10,6 +10,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -132,6 +133,48 @@ def test_tls_router_with_self_signed_ca(tmp_path: Path):
         p.wait(5)
 
 
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="the documented setup uses openssl")
+def test_mutual_tls(tmp_path: Path):
+    """The documented mutual-TLS variation: the router (``--tls-ca --tls-mtls``) takes a
+    client with a certificate signed by the CA (made by the page's ``client-cert`` commands)
+    and refuses one with the CA but no certificate."""
+    pem = _make_ca(tmp_path)
+    subprocess.run(["sh", "-e", "-c", _doc_blocks()[1]["client-cert"]], cwd=tmp_path,
+                   check=True, capture_output=True, timeout=60)  # fmt: skip
+    ep = f"tls/localhost:{free_port()}"
+    p = start_router_process(
+        ep, "--tls-cert", str(pem["cert"]), "--tls-key", str(pem["key"]),
+        "--tls-ca", str(pem["ca"]), "--tls-mtls",
+    )  # fmt: skip
+    try:
+        ca = {"transport/link/tls/root_ca_certificate": str(pem["ca"])}
+        mine = {
+            **ca,
+            "transport/link/tls/enable_mtls": True,
+            "transport/link/tls/connect_certificate": str(tmp_path / "gcs.pem"),
+            "transport/link/tls/connect_private_key": str(tmp_path / "gcs.key"),
+        }
+        with pytest.raises(ZenohOpenError):  # the CA alone is not enough: no certificate
+            ZenohTransport("gcs", "1", connect=[ep], mode="client", config_overrides=ca)
+        with (
+            ZenohTransport(
+                "vehicle", "1", connect=[ep], mode="client", config_overrides=mine
+            ) as veh,
+            ZenohTransport("gcs", "1", connect=[ep], mode="client", config_overrides=mine) as gcs,
+        ):
+            assert gcs.wait_event("1", "join", TIMEOUT_S)
+            deadline = time.monotonic() + TIMEOUT_S
+            got: list[bytes] = []
+            while not got and time.monotonic() < deadline:
+                gcs.send(b"over-mtls", reliable=True)
+                veh.wait(0.05)
+                got += veh.recv_all()
+            assert b"over-mtls" in got
+    finally:
+        p.terminate()
+        p.wait(5)
+
+
 def test_readonly_user_cannot_forge_telemetry_or_a_vehicle(secured_router):
     """Beyond commands: the read-only user's puts on ``down`` (forged telemetry) and its
     liveliness tokens (a forged vehicle) are denied too; the same by the full user arrive,
@@ -175,7 +218,8 @@ def _doc_blocks() -> tuple[dict[str, str], dict[str, str]]:
     """``({file name: content}, {command name: text})`` of the secure-setup section."""
     text = DOC.read_text()
     text = text[text.index("## Secure setup") : text.index("## Router restarts")]
-    blocks = re.findall(r"<!-- (file|run): (\S+) -->\n```[\w-]*\n(.*?)```", text, re.S)
+    blocks = re.findall(r"<!-- (file|run): (\S+) -->\n *```[\w-]*\n(.*?)```", text, re.S)
+    blocks = [(k, n, textwrap.dedent(b)) for k, n, b in blocks]  # a block may sit in a list
     files = {name: body for kind, name, body in blocks if kind == "file"}
     runs = {name: body for kind, name, body in blocks if kind == "run"}
     return files, runs
