@@ -633,7 +633,7 @@ class Target:
         self.node: MavNode | None = None
         self.handler_errors: list[dict[str, Any]] = []
         self.rebuilds = 0
-        #: inputs the node dropped unparsed (its per-poll time budget was spent, e.g. while traced)
+        #: inputs the node dropped unparsed (a receive backlog overflowed)
         self.dropped = 0
         self.totals: Counter[str] = Counter()  # rejections of the vehicles already rebuilt
         self.build()
@@ -713,6 +713,10 @@ class Target:
                 tracer.start()
             try:
                 node.poll()
+                for _ in range(100):  # what the budget left in the backlog (slow when traced)
+                    if not getattr(node, "rx_backlog", 0):
+                        break
+                    node.poll()
             finally:
                 if tracer is not None and not full:
                     tracer.stop()
@@ -740,7 +744,7 @@ class Target:
         ):
             problems.append("datagram not accounted for by the codec")
         if after["dropped"] > before["dropped"]:
-            self.dropped += 1  # over the poll's time budget (flood protection): never parsed
+            self.dropped += 1  # a receive backlog overflowed (flood protection): never parsed
         elif case.expect:
             # the same bytes again are a retransmission: acknowledged again, not re-counted
             repeat = case.data in self._expect_seen
@@ -1027,7 +1031,7 @@ def _print(rep: Report) -> None:
     for k, v in d["coverage"].items():
         print(f"coverage        {k}: {v['lines']} of {v['of']} lines ({v['percent']} %)")
     print(f"vehicle rebuilt {d['vehicle_rebuilds']} times")
-    print(f"dropped         {d['dropped_by_poll_budget']} inputs unparsed (poll time budget)")
+    print(f"dropped         {d['dropped_by_poll_budget']} inputs unparsed (receive backlog full)")
     print("rejections:")
     for k, v in d["rejections"].items():
         print(f"  {k:28} {v}")

@@ -20,6 +20,7 @@ import io
 import math
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -179,24 +180,23 @@ _CMD_REJECT = {
 #: at most this many datagrams are read from one link per poll (one poll per tick); the rest wait
 #: in the socket's receive buffer (the kernel drops what overflows it, as a full radio link would)
 MAX_RX_PER_POLL = 256
-#: wall-time budget of one poll [s]: datagrams are parsed and handled in arrival order until it
-#: is spent; after that only priority datagrams (RX_PRIORITY_IDS: heartbeats, commands,
-#: parameters, missions, setpoints, fault and signing messages) are, up to
-#: MAX_PRIORITY_PER_POLL per link, and the others are dropped and counted (``rx_dropped``)
+#: datagrams read but not handled yet wait in the link's backlogs (one for its partner, the
+#: ground station the streams go to, one for every other sender), each of at most this many;
+#: when one overflows, its oldest datagrams are dropped and counted (``rx_dropped``)
+RX_BACKLOG = 2048
+#: wall-time budget of one poll while the vehicle ticks [s]: checked before each datagram, so a
+#: poll overruns it by at most one handler. The partner's backlog is served first.
 POLL_BUDGET_S = 4.0e-4
-MAX_PRIORITY_PER_POLL = 64
+#: past the budget, this many more of the partner's datagrams are still handled per poll, so a
+#: ground station's command is answered even when others flood the port
+MAX_PARTNER_PER_POLL = 8
+#: the budget while the vehicle holds without ticking (paused at t = 0, between run resets) [s]:
+#: the hold loops poll every 5 ms, and a scenario upload must not be starved
+HOLD_POLL_BUDGET_S = 4.0e-3
 #: datagram-drop and signing-rejection reports go to events.jsonl at most this often [s of wall
 #: time], and to a STATUSTEXT at most every RX_WARN_PERIOD_S
 RX_REPORT_PERIOD_S = 1.0
 RX_WARN_PERIOD_S = 10.0
-RX_PRIORITY_IDS: frozenset[int] = RELIABLE_MSG_IDS | frozenset(
-    {
-        mav.MAVLINK_MSG_ID_HEARTBEAT,
-        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
-        mav.MAVLINK_MSG_ID_SETUP_SIGNING,
-        mav.MAVLINK_MSG_ID_QFTC_SCENARIO_CHUNK,  # part of a run reset (firmware_sim/reset.py)
-    }
-)
 
 
 _SETUP_SIGNING_ID = mav.MAVLINK_MSG_ID_SETUP_SIGNING
@@ -239,6 +239,9 @@ class Link:
     last_cmd: dict[tuple[int, int], tuple[tuple, float, int]] = field(default_factory=dict)
     last_signing_stats: tuple[int, int, int] = (0, 0, 0)
     describe: tuple[str, str] = ("", "")
+    #: datagrams read and not handled yet: from the partner (where the streams go), from others
+    rx_partner: deque[tuple[bytes, Any]] = field(default_factory=deque)
+    rx_other: deque[tuple[bytes, Any]] = field(default_factory=deque)
 
     @property
     def ep(self) -> UdpEndpoint | None:
@@ -288,8 +291,8 @@ class MavNode:
         self._fault_acks: dict[tuple, Any] = {}
         self.signing_rejections = 0
         self._init_rejections()  # input validation counters
-        #: receive counters over all links: ``datagrams`` read, ``dropped`` (over the poll
-        #: budget, never parsed), ``polls_at_cap`` (polls that read MAX_RX_PER_POLL from a link:
+        #: receive counters over all links: ``datagrams`` read, ``dropped`` (a backlog
+        #: overflowed: never parsed), ``polls_at_cap`` (polls that read MAX_RX_PER_POLL from a link:
         #: more was waiting), ``unsigned``, ``bad_signature``, ``replay`` (signing rejections)
         self.rx_stats: dict[str, int] = dict.fromkeys(
             ("datagrams", "dropped", "polls_at_cap", "unsigned", "bad_signature", "replay"), 0
@@ -466,17 +469,19 @@ class MavNode:
     def poll(self) -> None:
         """Receive and handle what is waiting on every link (non-blocking), within bounds.
 
-        Per link at most :data:`MAX_RX_PER_POLL` datagrams are read. They are handled in
-        arrival order until :data:`POLL_BUDGET_S` of wall time is spent (the budget is shared by
-        all links); past it only priority datagrams (:data:`RX_PRIORITY_IDS`, at most
-        :data:`MAX_PRIORITY_PER_POLL` per link) are, and the rest are dropped and counted in
-        ``rx_stats["dropped"]``. So a flood costs the loop a bounded time per tick and a real
-        command in it is still handled. The UDP partner (where streams go) moves only to the
-        sender of a datagram holding a ground station's message (:meth:`_moves_partner`;
-        signed, when signing is on), just before that datagram's messages are handled, so
-        replies go to the sender."""
+        Per link at most :data:`MAX_RX_PER_POLL` datagrams are read into the link's backlogs:
+        one for its partner (the address the streams go to: the ground station), one for every
+        other sender, each bounded by :data:`RX_BACKLOG` (overflow drops the oldest, counted in
+        ``rx_stats["dropped"]``). Then the partner's backlog is handled, then the others', in
+        arrival order, until :data:`POLL_BUDGET_S` of wall time is spent
+        (:data:`HOLD_POLL_BUDGET_S` while the vehicle holds without ticking); the budget is
+        checked before each datagram and shared by all links. Past it, up to
+        :data:`MAX_PARTNER_PER_POLL` more of the partner's datagrams are still handled. What is
+        left waits for the next poll. So a flood costs the loop a bounded time per tick, and a
+        ground station's command in it is answered. The UDP partner moves only to the sender of
+        a ground station's message (:meth:`_moves_partner`; signed, when signing is on), just
+        before that datagram's messages are handled, so replies go to the sender."""
         st = self.rx_stats
-        t_end = time.perf_counter() + POLL_BUDGET_S
         for lk in self.links:
             if lk.closed:
                 continue
@@ -491,18 +496,41 @@ class MavNode:
             st["datagrams"] += n
             if n >= MAX_RX_PER_POLL:
                 st["polls_at_cap"] += 1
-            n_prio = 0
-            for data, addr in got:
+            partner = ep.remote if ep is not None else None
+            for item in got:
+                q = lk.rx_partner if partner is not None and item[1] == partner else lk.rx_other
+                q.append(item)
+                if len(q) > RX_BACKLOG:
+                    q.popleft()
+                    st["dropped"] += 1
+        budget = HOLD_POLL_BUDGET_S if getattr(self.veh, "paused", False) else POLL_BUDGET_S
+        t_end = time.perf_counter() + budget
+        for lk in self.links:
+            if lk.closed:
+                continue
+            ep = lk.ep
+            extra = MAX_PARTNER_PER_POLL
+            q = lk.rx_partner
+            while q:
                 if time.perf_counter() > t_end:
-                    if _raw_msgid(data) not in RX_PRIORITY_IDS or n_prio >= MAX_PRIORITY_PER_POLL:
-                        st["dropped"] += 1
-                        continue
-                    n_prio += 1
+                    if extra <= 0:
+                        break
+                    extra -= 1
+                data, addr = q.popleft()
+                self._handle_datagram(lk, ep, data, addr)
+            q = lk.rx_other
+            while q and time.perf_counter() <= t_end:
+                data, addr = q.popleft()
                 self._handle_datagram(lk, ep, data, addr)
             self._count_signing(lk)
         self._report_rx()
         if self.uploads:
             self._mission_retries()
+
+    @property
+    def rx_backlog(self) -> int:
+        """Datagrams read and waiting to be handled, over all links."""
+        return sum(len(lk.rx_partner) + len(lk.rx_other) for lk in self.links)
 
     def _handle_datagram(self, lk: Link, ep: UdpEndpoint | None, data: bytes, addr: Any) -> None:
         if self._tlog is not None:

@@ -1236,8 +1236,8 @@ class Vehicle:
         if any(math.isinf(v) for v in (x, y, z)):
             return f"{what}: infinite coordinate"
         hx, hy, hz = self.home_paper
-        if math.isfinite(x) and math.isfinite(y):
-            d = math.hypot(x - hx, y - hy)
+        if math.isfinite(x) or math.isfinite(y):  # an axis not given counts as at home's
+            d = math.hypot(x - hx if math.isfinite(x) else 0.0, y - hy if math.isfinite(y) else 0.0)
             if d > MAX_RANGE_M:
                 return f"{what}: {d:.0f} m from home (limit {MAX_RANGE_M:g} m)"
         if math.isfinite(z) and z - hz > MAX_ALT_M:
@@ -1596,11 +1596,16 @@ class Vehicle:
         Simulation(self.sim.scenario, log_capacity=4, unbounded=True).advance(2)
         self.say(SEV_INFO, "Paused at t = 0: waiting for MISSION_START")
         node = self.node
+        next_flush = time.monotonic() + FLUSH_PERIOD_S
         while self.paused and not self.stop_event.is_set():
             with self.lock:
                 if node is not None:
                     node.poll()
                     node.emit_paused()
+                if time.monotonic() >= next_flush:  # what arrives while held reaches the tlog
+                    next_flush += FLUSH_PERIOD_S
+                    self.flush()
+                    self.check_log_errors()
             time.sleep(0.005)
         self.event("start_flight", k=self.sim.k)
 

@@ -217,6 +217,9 @@ def test_bad_setpoints_are_refused(tg):
     assert setpoint(tg, 2552, 1.0, NAN, -2.0) == [] and tg.veh._setpoint is not kept
     assert setpoint(tg, 2552, 1.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, INF) == []  # infinite yaw
     assert tg.node.rejections["setpoint_refused"] == 7
+    kept = tg.veh._setpoint
+    assert setpoint(tg, 2552, 1e6, NAN, -2.0) == []  # 1000 km on x, y not given
+    assert tg.veh._setpoint is kept and tg.node.rejections["setpoint_refused"] == 8
     fly(tg, 2000)
     assert tg.veh.armed and tg.veh.failsafe is None
 

@@ -105,16 +105,10 @@ def connect(port: int, **kw: Any) -> Gcs:
 
 
 # ---- flood ------------------------------------------------------------------------------------
-def test_poll_budget_drops_junk_but_handles_commands(tmp_path, monkeypatch):
-    """Over its budget the poll still handles a command and counts what it dropped (in
-    process, no loop: a spent budget is forced by setting it to 0)."""
-    port = free_port()
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs.bind(("127.0.0.1", port))
-    gcs.settimeout(5.0)
+def _in_process_vehicle(tmp_path: Path, gcs_port: int) -> tuple[Vehicle, MavNode]:
     cfg = VehicleConfig(
         speed=1.0,
-        gcs_udp=("127.0.0.1", port),
+        gcs_udp=("127.0.0.1", gcs_port),
         bind_gcs=("127.0.0.1", 0),
         api_udp=None,
         bind_api=None,
@@ -123,41 +117,69 @@ def test_poll_budget_drops_junk_but_handles_commands(tmp_path, monkeypatch):
     veh = Vehicle(cfg)
     node = MavNode(veh)
     veh.attach_node(node)
+    return veh, node
+
+
+def _acks(codec: lm.Codec, sock: socket.socket, command: int) -> list[Any]:
+    got: list[Any] = []
+    with contextlib.suppress(TimeoutError, socket.timeout):
+        while not any(m.get_type() == "COMMAND_ACK" for m in got):
+            got += codec.parse(sock.recv(65535))
+    return [m for m in got if m.get_type() == "COMMAND_ACK" and m.command == command]
+
+
+@pytest.mark.parametrize("flood_kind", ["junk", "heartbeats", "param_lists"])
+def test_poll_budget_defers_a_flood_but_answers_the_ground_station(
+    tmp_path, monkeypatch, flood_kind
+):
+    """With the poll's budget spent before the first datagram, a flood from another port
+    (junk and another system's ATTITUDE; a ground station's HEARTBEATs of system 77; or
+    PARAM_REQUEST_LISTs, each worth 82 replies) is not handled in that poll, waits in the
+    backlog, overflows it (the oldest dropped and counted), while the ground station's
+    command behind it is answered in the first poll (in process, no loop)."""
+    port = free_port()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", port))
+    gcs.settimeout(5.0)
+    veh, node = _in_process_vehicle(tmp_path, port)
+    flooder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    flooder.bind(("127.0.0.1", 0))
     try:
         addr = node.ports["GCS"]
-        flooder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        flooder.bind(("127.0.0.1", 0))
-        other = lm.Codec(200, 1)
-        att = other.encode(mav.MAVLink_attitude_message(1, 0, 0, 0, 0, 0, 0))
+        other = lm.Codec(77 if flood_kind != "junk" else 200, 1)
+        frames = {
+            "junk": [other.encode(mav.MAVLink_attitude_message(1, 0, 0, 0, 0, 0, 0)), None],
+            "heartbeats": [other.encode(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))],
+            "param_lists": [other.encode(mav.MAVLink_param_request_list_message(1, 1))],
+        }[flood_kind]
         for i in range(150):  # well inside the socket's receive buffer
-            flooder.sendto(os.urandom(40) if i % 2 else att, addr)
+            f = frames[i % len(frames)]
+            flooder.sendto(os.urandom(40) if f is None else f, addr)
         me = lm.Codec(255, 190)
         gcs.sendto(
             me.encode(mav.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)), addr
         )
         monkeypatch.setattr(N, "POLL_BUDGET_S", -1.0)  # spent before the first datagram
-        monkeypatch.setattr(N, "MAX_RX_PER_POLL", 64)
-        for _ in range(4):  # 150 + 1 datagrams, 64 a poll
-            node.poll()
+        monkeypatch.setattr(N, "MAX_RX_PER_POLL", 200)
+        monkeypatch.setattr(N, "RX_BACKLOG", 100)
+        node.poll()
         assert node.rx_stats["datagrams"] == 151
-        assert node.rx_stats["polls_at_cap"] == 2
-        assert node.rx_stats["dropped"] == 150  # every non-priority datagram
-        got = []
-        with contextlib.suppress(TimeoutError, socket.timeout):
-            while not any(m.get_type() == "COMMAND_ACK" for m in got):
-                got += me.parse(gcs.recv(65535))
-        acks = [m for m in got if m.get_type() == "COMMAND_ACK"]
-        assert acks and acks[0].command == 512 and acks[0].result == 0
-        # the junk never moved the link: streams still go to the ground station
-        assert node.links[0].ep.remote == ("127.0.0.1", port)
-        flooder.close()
+        assert node.rx_stats["dropped"] == 50  # the backlog of others overflowed: oldest out
+        assert node.rx_backlog == 100  # the rest wait; nothing of the flood was handled
+        acks = _acks(me, gcs, 512)  # the partner's command was, in this very poll
+        assert acks and acks[0].result == 0
+        assert node.links[0].ep.remote == ("127.0.0.1", port)  # the flood never moved it
+        monkeypatch.setattr(N, "POLL_BUDGET_S", 1.0)
+        node.poll()  # with time again, the backlog is handled
+        assert node.rx_backlog == 0
     finally:
+        flooder.close()
         veh.close()
         gcs.close()
     ev = events(tmp_path)
-    assert any(e["event"] == "rx_dropped" and e["total_dropped"] == 150 for e in ev)
+    assert any(e["event"] == "rx_dropped" and e["total_dropped"] == 50 for e in ev)
     totals = [e for e in ev if e["event"] == "link_totals"][-1]
-    assert totals["dropped"] == 150 and totals["links"]["GCS"]["decoded"] >= 1
+    assert totals["dropped"] == 50 and totals["links"]["GCS"]["decoded"] >= 1
 
 
 def test_only_a_ground_stations_messages_move_the_streams(tmp_path):
@@ -165,17 +187,7 @@ def test_only_a_ground_stations_messages_move_the_streams(tmp_path):
     system) from another port never takes the streams; a ground station's HEARTBEAT or a
     command addressed to this vehicle does (in process, within the poll budget)."""
     port = free_port()
-    cfg = VehicleConfig(
-        speed=1.0,
-        gcs_udp=("127.0.0.1", port),
-        bind_gcs=("127.0.0.1", 0),
-        api_udp=None,
-        bind_api=None,
-        log_dir=tmp_path,
-    )
-    veh = Vehicle(cfg)
-    node = MavNode(veh)
-    veh.attach_node(node)
+    veh, node = _in_process_vehicle(tmp_path, port)
     socks: list[socket.socket] = []
     try:
         addr = node.ports["GCS"]

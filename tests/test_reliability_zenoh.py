@@ -101,8 +101,16 @@ def test_router_killed_and_restarted_under_a_flying_vehicle(tmp_path: Path) -> N
                 assert zt.wait_connected(10 + LEASE_MS / 1e3, connected=False)
                 found_s = time.monotonic() - t_gone
                 assert zt.wait_event("1", "leave", 10)  # the vehicle's token went with it
-                time.sleep(0.3)  # what was already on its way in is handled
-                rx_a = gcs.stats["rx_from_vehicle"]
+                # what was already on its way in is handled: wait (bounded) until the count
+                # stops changing for 0.3 s
+                rx_a, quiet_until, limit = -1, 0.0, time.monotonic() + 10
+                while time.monotonic() < limit:
+                    n_rx = gcs.stats["rx_from_vehicle"]
+                    if n_rx != rx_a:
+                        rx_a, quiet_until = n_rx, time.monotonic() + 0.3
+                    elif time.monotonic() >= quiet_until:
+                        break
+                    time.sleep(0.02)
                 time.sleep(OUTAGE_S)
                 rx_down = gcs.stats["rx_from_vehicle"] - rx_a
                 if sig == signal.SIGSTOP:
