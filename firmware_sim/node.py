@@ -284,11 +284,7 @@ class MavNode:
         self._tlog = None
         self._msg_cache: dict[int, Any] = {}
         self._cache_k = -1
-        self.uploads: dict[int, Upload] = {}
-        # per sender: (item count, result) of the last finished upload, to re-send a lost ack
-        self._last_upload: dict[int, tuple[int, int]] = {}
-        self._warned: set[str] = set()
-        self._fault_acks: dict[tuple, Any] = {}
+        self.reset_run_state()  # uploads, retransmission caches, warning throttles
         self.signing_rejections = 0
         self._init_rejections()  # input validation counters
         #: receive counters over all links: ``datagrams`` read, ``dropped`` (a backlog
@@ -356,6 +352,23 @@ class MavNode:
 
     def _ticks(self, hz: float) -> int:
         return 0 if hz <= 0 else max(1, round(1.0 / (hz * self.veh.dt)))
+
+    def reset_run_state(self) -> None:
+        """Set the node's per-run state as a fresh node has it (called by ``__init__`` and by a
+        run reset, firmware_sim/reset.py; the one list of it): mission uploads in progress and
+        the last finished one per sender (whose ack a repeated item re-sends), the fault
+        requests' retransmission cache, the once-only and throttled warnings, and per link the
+        stream intervals (the parameters' defaults) and the commands' retransmission state."""
+        self.uploads: dict[int, Upload] = {}
+        # per sender: (item count, result) of the last finished upload, to re-send a lost ack
+        self._last_upload: dict[int, tuple[int, int]] = {}
+        self._warned: set[str] = set()
+        self._fault_acks: dict[tuple, Any] = {}
+        self._setpoint_warn_k = -1  # the tick of the last "Setpoint refused" warning
+        for lk in self.links:
+            lk.intervals.clear()
+            self._default_intervals(lk)
+            lk.last_cmd.clear()
 
     def _default_intervals(self, lk: Link) -> None:
         for _name, (mid, _hz, pname) in V.STREAMS.items():
@@ -1123,7 +1136,9 @@ class MavNode:
                 return
         self._current_link = lk
         result, text, after = self._do_command(cmd, p, frame)
-        lk.last_cmd[src] = (key, now, result)
+        # the window runs from the answer: a command that took long (a run reset's rebuild, an
+        # observer design) is not run again by retransmissions queued while it ran
+        lk.last_cmd[src] = (key, time.perf_counter(), result)
         if result != V.RESULT_ACCEPTED:
             self.reject(_CMD_REJECT.get(result, "command_refused"), m.get_type(), f"{cmd}: {text}")
         self.veh.event(
@@ -1671,8 +1686,6 @@ class MavNode:
         if yaw_rate is not None and not math.isfinite(yaw_rate):
             yaw_rate = None
         self.veh.offboard_setpoint(pos, vel, acc, yaw, yaw_rate)
-
-    _setpoint_warn_k = -1
 
     # ---- signing -----------------------------------------------------------------------------
     def _setup_signing(self, lk: Link, m: Any) -> None:

@@ -28,10 +28,20 @@ This module is that vehicle-side service (docs/vehicle.md, "Run resets"):
    --scripted --start-paused --scenario DOC --seed SEED`` would be: the same simulation,
    parameters at their defaults (stream rates too), no mission, no faults. The node's per-run
    state goes with it (stream intervals back to the defaults, mission uploads and the fault
-   requests' retransmission cache emptied, home recomputed).
+   requests' retransmission cache, the commands' retransmission state and the warning
+   throttles emptied, home recomputed: :meth:`firmware_sim.node.MavNode.reset_run_state`).
 5. The vehicle holds at t = 0 (heartbeats go on) until ``MAV_CMD_MISSION_START``. The run ends
-   at its length or at a divergence failsafe; the vehicle then holds again (no ticks) and sends
-   ``QFTC_RUN_STATUS`` (state ENDED or DIVERGED) at once and every second, until the next reset.
+   at its length or at the divergence failsafe (:attr:`Vehicle.divergence_k
+   <firmware_sim.vehicle.Vehicle.divergence_k>`, the tick of the failsafe event of kind
+   ``divergence`` that spawn-mode campaigns score; the non-finite-reference failsafe holds
+   position and the run flies on, as in spawn mode); the vehicle then holds again (no ticks,
+   the logs flushed every :data:`FLUSH_PERIOD_S`) and sends ``QFTC_RUN_STATUS`` (state ENDED or
+   DIVERGED) at once and every second, until the next reset.
+
+A reset whose rebuild fails (any exception: e.g. ``lmi.DesignError`` when the document's
+observer options have no verified design) is answered FAILED with the reason and changes
+nothing. An accepted one never raises: a state log that cannot be opened or closed is reported
+as a failing log write and the run goes on without it.
 
 Signing: chunks and the command arrive through :meth:`firmware_sim.node.MavNode.handle`, which
 sees only messages the link's codec accepted, so a vehicle with ``--signing-key`` takes resets
@@ -74,6 +84,8 @@ MAX_TRANSFERS = 8
 STATE_NONE, STATE_PAUSED, STATE_FLYING, STATE_ENDED, STATE_DIVERGED = 0, 1, 2, 3, 4
 #: the QFTC_RUN_STATUS period while the vehicle holds at a run's end [s of wall time]
 STATUS_PERIOD_S = 1.0
+#: the logs (the tlog of what arrives) are flushed this often while the vehicle holds [s]
+FLUSH_PERIOD_S = 1.0
 #: Vehicle attributes that belong to the process, not to the run: a reset keeps them
 KEEP = frozenset(
     {
@@ -212,13 +224,23 @@ class RunReset:
         source = f"<run reset {tid}>"
         try:
             sc = parse_document(data, source)
+        except ConfigError as e:
+            veh.event("run_reset_refused", transfer=tid, reason=str(e))
+            return V.RESULT_DENIED, f"Run reset refused: {e}"
+        try:
             fresh = _fresh_vehicle(veh, sc, seed)
         except ConfigError as e:
             veh.event("run_reset_refused", transfer=tid, reason=str(e))
             return V.RESULT_DENIED, f"Run reset refused: {e}"
-        except (ValueError, ArithmeticError, OSError) as e:  # e.g. an observer design failing
-            veh.event("run_reset_refused", transfer=tid, reason=repr(e))
-            return V.RESULT_FAILED, f"Run reset failed: {e}"
+        except Exception as e:  # deliberately any: see below
+            # The rebuild runs a whole Vehicle constructor on an uploaded document: the
+            # scenario, the controller, the observer design (lmi.DesignError, a RuntimeError,
+            # when no verified design exists for the document's options: a solve of seconds),
+            # the kernels. It builds a separate object, so whatever fails, the running vehicle
+            # is untouched: FAILED with the reason, never an exception out of the command.
+            why = f"{type(e).__name__}: {e}"
+            veh.event("run_reset_failed", transfer=tid, reason=why)
+            return V.RESULT_FAILED, f"Run reset failed: {why}"[:200]
         self.transfers.pop(tid, None)
         self._apply(fresh, sc, tid, run_s)
         return V.RESULT_ACCEPTED, (
@@ -226,9 +248,16 @@ class RunReset:
         )
 
     def _apply(self, fresh: Any, sc: Scenario, tid: int, run_s: float | None) -> None:
-        """Move the fresh vehicle's run state into the running one (see the module docstring)."""
+        """Move the fresh vehicle's run state into the running one (see the module docstring).
+
+        Nothing in here raises: the new run's state log is opened first, and a log file that
+        cannot be opened or closed (full disk, I/O error) is reported like any failing log
+        write (:meth:`~firmware_sim.vehicle.Vehicle._log_error`: STATUSTEXT, stderr,
+        ``log_error`` event); the run then goes on without a state log."""
         veh = self.veh
         node = self.node
+        new_log = self._open_state_log(fresh, sc, tid, self.runs + 1)
+        old_log = veh.state_log
         old_params = veh.params
         external = [cb for cb in old_params.on_change if getattr(cb, "__self__", None) is not veh]
         for name in [n for n in vars(veh) if n not in KEEP and n not in vars(fresh)]:
@@ -247,15 +276,16 @@ class RunReset:
         self.transfer_id = tid
         self.diverged_k = None
         self._ended = False
-        # the node's per-run state, as a fresh node would have it
-        for lk in node.links:
-            lk.intervals.clear()
-            node._default_intervals(lk)
-        node.uploads.clear()
-        node._fault_acks.clear()
+        # the node's per-run state, as a fresh node would have it (one list: node.py)
+        node.reset_run_state()
         _set_home(node)
         veh.stats.reset_run(0)
-        self._new_state_log(sc, tid)
+        if old_log is not None:
+            try:
+                old_log.close()  # the rows of the previous run still buffered
+            except (OSError, ValueError) as e:
+                veh._log_error(str(old_log.path), e)
+        veh.state_log = new_log
         veh.event(
             "run_reset",
             run=self.runs,
@@ -268,31 +298,36 @@ class RunReset:
             run_end_s=None if run_s is None else veh.run_end_k * veh.dt,
         )
 
-    def _new_state_log(self, sc: Scenario, tid: int) -> None:
+    def _open_state_log(self, fresh: Any, sc: Scenario, tid: int, run: int) -> Any:
+        """The state log of run ``run`` (``DIR/state-runNNNN.bin``), or None: no ``--log``, or
+        the file cannot be created (reported, see :meth:`_apply`)."""
         veh = self.veh
-        if veh.state_log is None or veh.cfg.log_dir is None:
-            return
-        veh.state_log.close()
-        veh.state_log = V.StateLog(
-            Path(veh.cfg.log_dir) / f"state-run{self.runs:04d}.bin",
-            {
-                "dt": veh.dt,
-                "scenario": sc.name,
-                "source": sc.source,
-                "seed": veh.seed,
-                "speed": veh.cfg.speed,
-                "run": self.runs,
-                "transfer_id": tid,
-            },
-        )
+        if veh.cfg.log_dir is None:
+            return None
+        path = Path(veh.cfg.log_dir) / f"state-run{run:04d}.bin"
+        header = {
+            "dt": fresh.dt,
+            "scenario": sc.name,
+            "source": sc.source,
+            "seed": fresh.seed,
+            "speed": veh.cfg.speed,
+            "run": run,
+            "transfer_id": tid,
+        }
+        try:
+            return V.StateLog(path, header)
+        except (OSError, ValueError) as e:
+            veh._log_error(str(path), e)
+            return None
 
     # ---- between runs ------------------------------------------------------------------------
     def end_run(self) -> None:
         """Called by the loop at the run's end tick or its divergence failsafe: record it, then
         hold (serving the link, no ticks) until MISSION_START after the next reset."""
         veh = self.veh
-        if veh.failsafe is not None:  # set by Vehicle._diverged only: the divergence tick
-            self.diverged_k = veh.sim.k
+        # the divergence failsafe's tick (Vehicle._diverged, with its "divergence" event: what
+        # spawn mode scores); other failsafes (a non-finite reference) neither end nor mark it
+        self.diverged_k = veh.divergence_k
         self._ended = True
         veh.paused = True
         veh.run_end_k = None  # a MISSION_START without a reset flies this run on, unbounded
@@ -315,6 +350,9 @@ class RunReset:
                     self._last_status_wall = now
                     node.broadcast(self.status())
                 node.emit_paused()
+                if time.perf_counter() - veh._last_flush >= FLUSH_PERIOD_S:
+                    veh.flush()  # the tlog of what arrives while held (never raises)
+                    veh.check_log_errors()
             time.sleep(0.005)
         if veh.stop_event.is_set():
             return

@@ -779,6 +779,10 @@ class Vehicle:
         self.mission = Mission()
         self.mission_current = 0
         self.failsafe: str | None = None
+        #: the tick of the first divergence failsafe (its ``failsafe`` event of kind
+        #: ``divergence``; :meth:`_diverged`), None: none. It alone ends a reset run as diverged
+        #: (firmware_sim/reset.py), as spawn-mode campaigns count only that event
+        self.divergence_k: int | None = None
         # reference generation
         self._traj: Trajectory | None = None
         self._traj_rows = np.zeros((0, REF_SIZE))
@@ -1444,6 +1448,8 @@ class Vehicle:
         if what is None:
             what = "non-finite state" if not finite else "diverging state"
         if self.armed or self.failsafe is None:
+            if self.divergence_k is None:
+                self.divergence_k = sim.k
             self.say(SEV_EMERGENCY, f"FAILSAFE: {what} at t={self.t:.3f}s, motors off")
             self.event(
                 "failsafe",
@@ -1519,6 +1525,13 @@ class Vehicle:
     #: the tick at which a run started by a run reset ends (firmware_sim/reset.py); None: no end
     run_end_k: int | None = None
 
+    def run_over(self) -> bool:
+        """True when a reset run (firmware_sim/reset.py) is over: its end tick reached, or the
+        divergence failsafe (:attr:`divergence_k`; not the non-finite-reference failsafe, which
+        holds position and flies on, as a spawn-mode run does)."""
+        end = self.run_end_k
+        return end is not None and (self.sim.k >= end or self.divergence_k is not None)
+
     def _end_run(self) -> None:
         """A reset run reached its end tick or a divergence failsafe: hold, serving the link
         without ticks, until MISSION_START after the next reset (firmware_sim/reset.py)."""
@@ -1574,7 +1587,7 @@ class Vehicle:
             n += 1
             if period and perf() > t0 + n * period:
                 stats.overruns += 1
-            if self.run_end_k is not None and (self.sim.k >= self.run_end_k or self.failsafe):
+            if self.run_over():
                 self._end_run()  # a reset run's end (firmware_sim/reset.py): hold until the next
                 t0, n = perf(), 0
             if self.sim.k % 100 == 0:
@@ -1632,7 +1645,7 @@ class Vehicle:
                 f"loop rtf {s['rtf']:.3f} p99 {s['lateness_p99_us']:.0f}us "
                 f"ovr {s['overruns']} cpu {s['cpu_percent']:.0f}%",
             )
-        if self.state_log is not None and now - self._last_flush >= FLUSH_PERIOD_S:
+        if self.cfg.log_dir is not None and now - self._last_flush >= FLUSH_PERIOD_S:
             self.flush()
             self.check_log_errors()
 

@@ -1485,12 +1485,14 @@ class Vehicle:
         (None: no end) and the document's length and CRC-32. The vehicle then holds at t = 0
         until MISSION_START (``command(300)``).
 
-        An incomplete upload (FAILED) is sent again, up to three times. With ``wait`` a vehicle
-        still flying a reset run (TEMPORARILY_REJECTED) is waited for until its run ends, then
-        asked again; every wait ends within ``timeout`` [s]. Returns :meth:`run_status` of the
-        new run. Raises CommandRejected (result and the vehicle's reason: e.g. a document key,
-        or UNSUPPORTED from a vehicle without ``--scripted``), CommandTimeout, ValueError for a
-        seed outside 0 .. 2^32 - 1 or an empty document.
+        An incomplete upload (FAILED) is sent again, up to three times; a failed rebuild
+        (FAILED, ``Run reset failed: ...``, e.g. no verified observer design) is not. The
+        reason of a refusal is the vehicle's STATUSTEXT, waited for up to 1 s. With ``wait`` a
+        vehicle still flying a reset run (TEMPORARILY_REJECTED) is waited for until its run
+        ends, then asked again; every wait ends within ``timeout`` [s]. Returns
+        :meth:`run_status` of the new run. Raises CommandRejected (result and the vehicle's
+        reason: e.g. a document key, or UNSUPPORTED from a vehicle without ``--scripted``),
+        CommandTimeout, ValueError for a seed outside 0 .. 2^32 - 1 or an empty document.
         """
         import secrets as _secrets
         import zlib
@@ -1535,6 +1537,7 @@ class Vehicle:
                         time.sleep(0.005)  # a big upload: spread over the vehicle's polls
                 sent_for = failures
             q = self.subscribe("QFTC_RUN_STATUS")
+            asked = time.monotonic()
             try:
                 left = max(end - time.monotonic(), 0.1)
                 ack = self.command(
@@ -1547,13 +1550,6 @@ class Vehicle:
             finally:
                 self.unsubscribe(q)
             res = int(ack.result)
-            time.sleep(0.02)  # the vehicle's reason (a STATUSTEXT) comes with the ACK
-            now = time.monotonic()
-            text = next(
-                (t for at, _sev, t in reversed(list(self.statustexts))
-                 if now - at < 2.0 and t.startswith("Run reset")),
-                "",
-            )  # fmt: skip
             if res == 0:
                 if st is None or int(st.transfer_id) != tid:
                     st = self.wait_message(
@@ -1561,8 +1557,11 @@ class Vehicle:
                         timeout=max(end - time.monotonic(), 0.1), newer=False,
                     )  # fmt: skip
                 return self.run_status(st)
-            text = text or self._recent_warning()
-            if res == 4 and failures < 2 and time.monotonic() < end:  # FAILED: upload again
+            text = self._reset_reason(asked) or self._recent_warning()
+            # FAILED: the upload was incomplete or corrupted: send it again (not when the rebuild
+            # itself failed, "Run reset failed: ...": the same document fails the same way)
+            retry = res == 4 and not text.startswith("Run reset failed")
+            if retry and failures < 2 and time.monotonic() < end:
                 failures += 1
                 continue
             if res == 1 and wait and st is not None and int(st.run_end_usec) > 0:
@@ -1572,6 +1571,31 @@ class Vehicle:
                     raise CommandRejected("QFTC_RUN_RESET", res, text) from None
                 continue
             raise CommandRejected("QFTC_RUN_RESET", res, text)
+
+    def _reset_reason(self, since: float, timeout: float = 1.0) -> str:
+        """The vehicle's reason for a refused run reset: its STATUSTEXT ``Run reset ...``
+        received after ``since`` (monotonic [s]; the vehicle sends it with its next telemetry,
+        just after the ACK), waited for up to ``timeout`` [s]; "" if none came. A reason of a
+        multiple of 50 characters may still be missing a chunk: it gets 0.2 s more."""
+
+        def find() -> str:
+            for at, _sev, t in reversed(list(self.statustexts)):
+                if at < since:
+                    break
+                if t.startswith("Run reset"):
+                    return t
+            return ""
+
+        until = time.monotonic() + timeout
+        text = find()
+        while not text and time.monotonic() < until:
+            time.sleep(0.01)
+            text = find()
+        settle = min(until, time.monotonic() + 0.2)
+        while text and len(text) % 50 == 0 and time.monotonic() < settle:
+            time.sleep(0.01)
+            text = find()
+        return text
 
     def run_status(self, m: Any = None) -> dict[str, Any] | None:
         """The vehicle's run (QFTC_RUN_STATUS, the latest or ``m``): ``{"time_s", "run_end_s"

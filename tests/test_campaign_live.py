@@ -16,19 +16,30 @@ floor (1e-5 rad or m, 1e-4 in the fault channels' units) for quantities near zer
 bit, the same telemetry, hence the same record) and so agree with batch within the same bound.
 """
 
+import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
 import textwrap
+import types
 import zlib
 
 import numpy as np
 import pytest
 
+from firmware_sim import node as N
 from firmware_sim import vehicle as V
 from firmware_sim.node import MavNode
-from firmware_sim.reset import CHUNK_BYTES, CMD_RUN_RESET, seed_params
+from firmware_sim.reset import (
+    CHUNK_BYTES,
+    CMD_RUN_RESET,
+    STATE_DIVERGED,
+    STATE_ENDED,
+    STATE_FLYING,
+    seed_params,
+)
 from firmware_sim.scenario import paper_scenario_path, parse_scenario, read_toml
 from firmware_sim.sim import Simulation
 from ground_station import campaign as C
@@ -174,15 +185,42 @@ class _Gcs:
             data = list(c.ljust(CHUNK_BYTES, b"\0"))
             self.send(mav.MAVLink_qftc_scenario_chunk_message(1, 1, tid, i, n, len(c), data))
 
-    def reset(self, text: bytes, tid: int, seed, run_s=0.0, crc=None):
+    def reset(self, text: bytes, tid: int, seed, run_s=0.0, crc=None, confirmation=0):
         crc = zlib.crc32(text) if crc is None else crc
         lo, hi = seed_params(seed)
         self.acks.clear()
         p = (tid, lo, hi, len(text), crc & 0xFFFF, crc >> 16, run_s)
-        self.send(mav.MAVLink_command_long_message(1, 1, CMD_RUN_RESET, 0, *p))
+        self.send(mav.MAVLink_command_long_message(1, 1, CMD_RUN_RESET, confirmation, *p))
         ack = next(m for m in self.acks if m.get_type() == "COMMAND_ACK")
-        status = next(m for m in self.acks if m.get_type() == "QFTC_RUN_STATUS")
+        status = next((m for m in self.acks if m.get_type() == "QFTC_RUN_STATUS"), None)
         return int(ack.result), status
+
+
+def _run_state_names() -> list[str]:
+    """The node's per-run attributes: what MavNode.reset_run_state sets (the one list)."""
+    probe = types.SimpleNamespace(links=[])
+    MavNode.reset_run_state(probe)
+    return sorted(set(vars(probe)) - {"links"})
+
+
+def _dirty_node(node, g) -> None:
+    """Give the node per-run state of every kind a run leaves behind, through real messages
+    where one makes it (a refused setpoint, a setpoint in an unsupported frame, a mission upload
+    begun, a stream interval and a command from another sender), directly otherwise."""
+    nan = math.nan
+    sp = mav.MAVLink_set_position_target_local_ned_message
+    g.send(sp(0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0, math.inf, 0))
+    g.send(sp(0, 1, 1, mav.MAV_FRAME_BODY_NED, 0, 0, 0, -1, 0, 0, 0, 0, 0, 0, 0, 0))
+    g.send(mav.MAVLink_mission_count_message(1, 1, 3))
+    other = Codec(250, 190)
+    msg = mav.MAVLink_command_long_message(1, 1, 511, 0, 30, 1e6, nan, nan, nan, nan, 0)
+    for m in g.rx.parse(other.encode(msg)):  # SET_MESSAGE_INTERVAL ATTITUDE 1 Hz
+        node.handle(node.links[0], m)
+    node._last_upload[250] = (2, 0)
+    node._fault_acks[("fa1", "bias")] = (None, 0.0)
+    lk = node.links[0]
+    assert node._setpoint_warn_k == 0 and node._warned == {"frame"} and node.uploads
+    assert (250, 190) in lk.last_cmd and lk.intervals[30] == 1000
 
 
 def test_reset_equals_a_fresh_vehicle():
@@ -207,6 +245,7 @@ def test_reset_equals_a_fresh_vehicle():
         assert res == V.RESULT_DENIED and veh.sim.controller == "absmc"
         said = " ".join(t for _, t in veh.events)
         assert "controller.type" in said and "nope" in said
+        _dirty_node(node, g)
         g.upload(text, 9)
         res, st = g.reset(text, 9, 5, run_s=2.2)
         assert res == V.RESULT_ACCEPTED, " ".join(t for _, t in veh.events)
@@ -217,6 +256,22 @@ def test_reset_equals_a_fresh_vehicle():
         fresh = V.Vehicle(_cfg(parse_scenario(d2, "b"), 5))
         assert sorted(set(vars(veh)) ^ set(vars(fresh))) == ["run_end_k"]
         assert veh.params.values == fresh.params.values
+        # the node's per-run state: as a fresh node's (the reset's own answer excepted, kept to
+        # re-acknowledge its retransmissions)
+        fnode = MavNode(fresh)
+        try:
+            names = _run_state_names()
+            assert {"uploads", "_last_upload", "_warned", "_fault_acks", "_setpoint_warn_k"} <= set(
+                names
+            )
+            for name in names:
+                assert getattr(node, name) == getattr(fnode, name), name
+            lk, flk = node.links[0], fnode.links[0]
+            assert lk.intervals == flk.intervals
+            assert list(lk.last_cmd) == [(255, 190)] and lk.last_cmd[(255, 190)][0][0] == 54000
+            assert (node.home_ned, node.home_global) == (fnode.home_ned, fnode.home_global)
+        finally:
+            fnode.close()
         veh.paused = fresh.paused = False
         for _ in range(1500):
             veh.tick()
@@ -226,6 +281,147 @@ def test_reset_equals_a_fresh_vehicle():
         np.testing.assert_array_equal(veh.last_row, fresh.last_row)
         res, st = g.reset(text, 9, 6)  # flying a run with an end: TEMPORARILY_REJECTED
         assert res == V.RESULT_TEMP_REJECTED and st.state == 2 and veh.sim.k == 1500
+    finally:
+        node.close()
+        veh.close()
+
+
+def _said(veh, what: str) -> list[str]:
+    return [t for _, t in veh.events if what in t]
+
+
+def _failing_design_doc() -> dict:
+    """A valid document whose observer options have no verified design (eigenvalues asked
+    inside a disk of radius 0.5 1/s about -1 1/s: the solve ends "refused" after seconds)."""
+    doc = _doc(1, "absmc", 1.0)
+    doc["observer"] = {"type": "nuio", "design": {"disk_centre": -1.0, "disk_radius": 0.5,
+                                                  "alpha": 0.0}}  # fmt: skip
+    return doc
+
+
+def test_failed_rebuild_is_answered_failed(monkeypatch):
+    """A document whose observer options have no verified design (lmi.DesignError, raised by
+    the rebuild after a solve of seconds): FAILED with the reason, the vehicle as it was, a
+    valid reset then accepted. Retransmissions of the failed command sent during the rebuild
+    are answered from the first answer, not run again: the retransmission window runs from
+    the answer (shortened here to 0.3 s, well under the rebuild's solve)."""
+    monkeypatch.setattr(N, "RETX_WINDOW_S", 0.3)
+    d1 = _doc(1, "absmc", 8.0)
+    text = C.toml_dumps(_failing_design_doc()).encode()
+    veh = V.Vehicle(_cfg(parse_scenario(d1, "a"), 0))
+    node = MavNode(veh)
+    try:
+        veh.attach_node(node)
+        g = _Gcs(node)
+        g.upload(text, 11)
+        sim = veh.sim
+        res, st = g.reset(text, 11, 4, run_s=1.0)
+        assert res == V.RESULT_FAILED and st is not None and st.run == 0
+        why = _said(veh, "Run reset failed")
+        assert len(why) == 1 and "DesignError" in why[0] and "no verified observer" in why[0]
+        assert veh.sim is sim and veh.seed == 0 and veh.paused and veh.run_end_k is None
+        res, st = g.reset(text, 11, 4, run_s=1.0, confirmation=1)  # a retransmission
+        assert res == V.RESULT_FAILED and st is None  # the first answer, not run again
+        assert len(_said(veh, "Run reset failed")) == 1
+        ok = C.toml_dumps(_doc(3, "pid", 1.0)).encode()
+        g.upload(ok, 12)
+        res, st = g.reset(ok, 12, 4, run_s=1.0)
+        assert res == V.RESULT_ACCEPTED and st.run == 1 and veh.sim.controller == "pid"
+    finally:
+        node.close()
+        veh.close()
+
+
+def test_reset_with_failing_state_logs(tmp_path):
+    """A reset whose state logs fail (the new one cannot be created: a directory in its place;
+    the old one cannot write its last rows: it sits on /dev/full) is accepted, reported as
+    failing log writes (STATUSTEXT, log_errors, events), and the run goes on without a state
+    log; the next reset writes its own again."""
+    if not os.path.exists("/dev/full"):
+        pytest.skip("needs /dev/full")
+    d1 = _doc(1, "absmc", 8.0)
+    text = C.toml_dumps(_doc(1, "absmc", 1.0)).encode()
+    cfg = dataclasses.replace(_cfg(parse_scenario(d1, "a"), 0), log_dir=tmp_path)
+    veh = V.Vehicle(cfg)
+    node = MavNode(veh)
+    try:
+        veh.attach_node(node)
+        g = _Gcs(node)
+        (tmp_path / "state-run0001.bin").mkdir()
+        old = veh.state_log
+        for _ in range(3):
+            veh.tick()  # rows buffered in the old state log (still paused: resettable)
+        old.fh.close()
+        old.fh = open("/dev/full", "wb", buffering=0)  # its disk is full
+        g.upload(text, 21)
+        res, st = g.reset(text, 21, 1, run_s=1.0)
+        assert res == V.RESULT_ACCEPTED and st.run == 1 and st.time_usec == 0
+        assert veh.state_log is None and old.fh.closed
+        assert veh.log_errors == {"state.bin": 1, "state-run0001.bin": 1}
+        assert len(_said(veh, "Log write failed")) == 2
+        ev = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+        names = [e["event"] for e in ev]
+        assert names.count("log_error") == 2 and names.count("run_reset") == 1
+        for _ in range(5):
+            veh.tick()  # flies without a state log
+        g.upload(text, 22)
+        res, st = g.reset(text, 22, 2, run_s=1.0)
+        assert res == V.RESULT_ACCEPTED and st.run == 2
+        assert veh.state_log is not None and veh.state_log.path.name == "state-run0002.bin"
+        veh.flush()
+        hdr = V.read_state_log(tmp_path / "state-run0002.bin")["header"].item()
+        assert (hdr["run"], hdr["transfer_id"], hdr["seed"]) == (2, 22, 2)
+    finally:
+        node.close()
+        veh.close()
+
+
+def _fly_run(veh, node, max_ticks: int) -> int:
+    """The loop's run-end logic (Vehicle.run, without its pacing): tick until the run is over,
+    then end it (end_run's hold returns at once: stop_event is set for it)."""
+    for _ in range(max_ticks):
+        if veh.run_over():
+            break
+        veh.tick()
+    assert veh.run_over()
+    veh.stop_event.set()
+    node.run_reset.end_run()
+    veh.stop_event.clear()
+    return node.run_reset.status()
+
+
+def test_only_the_divergence_failsafe_ends_a_run_as_diverged():
+    """Spawn mode counts a run diverged at the failsafe event of kind ``divergence`` only and
+    flies on through the non-finite-reference failsafe; a reset run does the same: that
+    failsafe holds position and the run flies to its end (ENDED), while a divergence ends it
+    at once (DIVERGED, with its time)."""
+    text = C.toml_dumps(_doc(1, "absmc", 1.0)).encode()
+    veh = V.Vehicle(_cfg(parse_scenario(_doc(1, "absmc", 8.0), "a"), 0))
+    node = MavNode(veh)
+    try:
+        veh.attach_node(node)
+        g = _Gcs(node)
+        g.upload(text, 31)
+        assert g.reset(text, 31, 1, run_s=0.4)[0] == V.RESULT_ACCEPTED
+        veh.paused = False  # MISSION_START
+        for _ in range(100):
+            veh.tick()
+        veh._traj_rows[veh.sim.k - veh._traj_k0 :] = math.nan  # a reference gone wrong
+        veh.tick()
+        assert veh.failsafe == "non-finite reference" and veh.divergence_k is None
+        assert not veh.run_over() and node.run_reset.status().state == STATE_FLYING
+        st = _fly_run(veh, node, 1000)
+        assert st.state == STATE_ENDED and st.diverged_usec == 0 and veh.sim.k == 400
+        g.upload(text, 32)
+        assert g.reset(text, 32, 1, run_s=0.4)[0] == V.RESULT_ACCEPTED
+        assert veh.divergence_k is None and veh.failsafe is None
+        veh.paused = False
+        for _ in range(100):
+            veh.tick()
+        veh.sim.x[0, 0] = math.nan  # the state gone non-finite: the divergence failsafe
+        st = _fly_run(veh, node, 1000)
+        assert veh.divergence_k == veh.sim.k == 101
+        assert st.state == STATE_DIVERGED and st.diverged_usec == 101_000
     finally:
         node.close()
         veh.close()
@@ -316,6 +512,13 @@ def test_running_vehicle_flies_a_campaign(tmp_path):
                 v.reset_run(doc.replace("duration_s = 1.0", "duration_s = -1.0"), 12)
             assert e.value.result == 2 and "duration_s" in str(e.value)  # DENIED, key named
             assert v.run_status()["run"] == 3  # unchanged
+            # a rebuild that fails (no verified observer design: a solve of seconds): FAILED
+            # with the vehicle's reason, once (neither uploaded again nor run again by the
+            # command's retransmissions), the vehicle unchanged
+            with pytest.raises(CommandRejected) as e:
+                v.reset_run(C.toml_dumps(_failing_design_doc()), 12, 1.0)
+            assert e.value.result == 4 and "DesignError" in str(e.value)
+            assert v.run_status()["run"] == 3
             # the document's own faults act as with --scenario; a divergence ends the run at
             # the tick batch mode diverges at
             ddoc = _doc(1, "absmc", 3.0)
@@ -337,6 +540,7 @@ def test_running_vehicle_flies_a_campaign(tmp_path):
     assert [e["controller"] for e in resets[:2]] == ["absmc", "absmc-nofe"]
     ends = [e["outcome"] for e in events if e["event"] == "run_end"]
     assert ends == ["ended", "ended", "ended", "diverged"]
+    assert len([e for e in events if e["event"] == "run_reset_failed"]) == 1
 
 
 @pytest.mark.slow
