@@ -1206,6 +1206,9 @@ class _PoolExecutor:
     ``retry_lost``: the campaign flies each lost unit once more, alone on the pool."""
 
     retry_lost = True
+    #: seconds the other units of a broken pool get to report the break (a broken pool fails
+    #: all its futures at once); one still running after that is recorded lost, not waited for
+    break_wait_s = 60.0
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
@@ -1247,16 +1250,25 @@ class _PoolExecutor:
             for f in done
             if not f.cancelled() and isinstance(f.exception(), BrokenProcessPool)
         }
+        hung: set = set()
         if broken:
             # every unit on a broken pool ends at once: take what finished before the break
             same = {f for f in rest if f.pool in broken}
-            fin, hung = wait(same, timeout=60.0)
+            fin, hung = wait(same, timeout=self.break_wait_s)
             for f in hung:  # not expected: a broken pool fails all its futures
-                f.cancel()
-            done, rest = done | fin | hung, rest - same
+                f.cancel()  # False for one running: it stays in `hung`, lost below
+            late = {f for f in hung if f.done()}  # cancelled, or finished since the wait
+            done, rest, hung = done | fin | late, rest - same, hung - late
             if self.pool in broken:
                 self._restart()
-        out = []
+        out = [
+            # never f.exception() or f.result() here: they would block until it ends (or never)
+            (
+                f.payload,
+                lost_records(f.payload, f"no answer {self.break_wait_s:g} s after its pool broke"),
+            )
+            for f in hung
+        ]
         for f in done:
             if f.cancelled():
                 out.append((f.payload, lost_records(f.payload, "cancelled with its broken pool")))
@@ -1682,6 +1694,8 @@ def run_campaign(
                 if not pending:
                     break
                 finished, pending = ex.wait_any(pending)
+                # every finished unit is counted and its records kept before the one write of
+                # the round: a storage stop (or Ctrl-C) then loses none of them from `unsaved`
                 for payload, recs in finished:
                     attempt = int(payload.get("attempt", 1))
                     if recs and all(r["status"] == STATUS_LOST for r in recs):
@@ -1700,7 +1714,9 @@ def run_campaign(
                     diverged += sum(1 for r in recs if r.get("diverged"))
                     sim_s += sum(r.get("sim_s", 0.0) for r in recs)
                     prog.update(recs)
-                    save(recs)
+                    unsaved.extend(recs)
+                if unsaved:
+                    save([])
                 if getattr(ex, "fatal", None):
                     raise _Stop(f"{ex.fatal}: stopped; --resume flies the rest", "workers")
                 if lost_streak >= MAX_LOST_ROUNDS * ex.slots:

@@ -10,6 +10,7 @@ the timing fields.
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -44,6 +45,51 @@ batch_size = 2
 """
 N_RUNS = 12
 
+# For the pool kills: 2 short units (2 s of flight, a tenth of a second) first, then 2 long ones
+# (100 s, about a second each on a worker): the kill right after the first unit's records, even
+# slow on a loaded machine (fsync, /proc scan), finds the long units surely still in flight
+KILL_CAMP = """
+name = "rel-kill"
+controllers = ["absmc", "pid"]
+seeds = "0-3"
+
+[[scenarios]]
+path = "paper:1"
+id = "short"
+set = { duration_s = 2.0 }
+
+[[scenarios]]
+path = "paper:1"
+id = "long"
+set = { duration_s = 100.0 }
+
+[output]
+dir = "rel-kill"
+
+[run]
+batch_size = 4
+"""
+KILL_RUNS = 16
+# Only KILL_CAMP's long scenario (the same variant: same id, same document, same records): flown
+# in units of 1 seed, each needs its fresh worker's start-up and then a few tenths of a second of
+# work, dozens of the killer's scans: none can finish before the killer finds its worker
+LONG_CAMP = """
+name = "rel-long"
+controllers = ["absmc", "pid"]
+seeds = "0-3"
+
+[[scenarios]]
+path = "paper:1"
+id = "long"
+set = { duration_s = 100.0 }
+
+[output]
+dir = "rel-long"
+
+[run]
+batch_size = 4
+"""
+
 CLI = "import sys; from ground_station.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
@@ -76,6 +122,16 @@ def clean(tmp_path_factory):
     camp = _write(tmp, CAMP)
     r = C.run_campaign(camp, tmp / "out", progress=False, report=False)
     assert r.complete and r.errors == 0 and r.ran == N_RUNS
+    return camp, _strip(C.read_results(r.results))
+
+
+@pytest.fixture(scope="module")
+def clean_kill(tmp_path_factory):
+    """KILL_CAMP flown undisturbed in this process: the reference records of the kill tests."""
+    tmp = tmp_path_factory.mktemp("clean-kill")
+    camp = _write(tmp, KILL_CAMP)
+    r = C.run_campaign(camp, tmp / "out", progress=False, report=False)
+    assert r.complete and r.errors == 0 and r.ran == KILL_RUNS
     return camp, _strip(C.read_results(r.results))
 
 
@@ -120,8 +176,10 @@ def _kill_all(pids: list[int]) -> None:
         time.sleep(0.01)
 
 
-def test_pool_worker_sigkill_loses_only_runs_in_flight_and_they_are_flown_again(clean, tmp_path):
-    camp, ref = clean
+def test_pool_worker_sigkill_loses_only_runs_in_flight_and_they_are_flown_again(
+    clean_kill, tmp_path
+):
+    camp, ref = clean_kill
     out = tmp_path / "pool"
     killed: list[int] = []
 
@@ -137,16 +195,18 @@ def test_pool_worker_sigkill_loses_only_runs_in_flight_and_they_are_flown_again(
     lines = _lines(out / C.RESULTS_FILE)  # whole JSON lines only
     lost = [x for x in lines if x["status"] == C.STATUS_LOST]
     assert lost, "the units in flight on the killed workers are recorded as lost"
+    long_keys = {C.record_key(x) for x in ref if x["scenario"] == "long"}
+    assert long_keys <= {C.record_key(x) for x in lost}  # both long units were in flight
     assert all(x["error"].startswith("worker lost: ") for x in lost)
     # the pool restarted; each lost unit flew again alone and finished; nothing else twice
     assert r.complete and r.lost == 0 and r.errors == 0 and r.retried == len(lost)
-    assert r.ran == N_RUNS and r.csv is not None
+    assert r.ran == KILL_RUNS and r.csv is not None
     _ok_keys_once(lines)
     assert _strip(C.read_results(out)) == ref
 
 
-def test_lost_runs_left_by_an_interrupt_are_flown_by_resume(clean, tmp_path):
-    camp, ref = clean
+def test_lost_runs_left_by_an_interrupt_are_flown_by_resume(clean_kill, tmp_path):
+    camp, ref = clean_kill
     out = tmp_path / "pool-resume"
     killed: list[int] = []
 
@@ -165,9 +225,10 @@ def test_lost_runs_left_by_an_interrupt_are_flown_by_resume(clean, tmp_path):
     lost_keys = {C.record_key(x) for x in C.read_results(out) if x["status"] == C.STATUS_LOST}
     ok_before = {C.record_key(x) for x in before if x["status"] == "ok"}
     assert lost_keys and ok_before
+    assert {C.record_key(x) for x in ref if x["scenario"] == "long"} <= lost_keys
     r = C.run_campaign(camp, out, resume=True, workers=2, progress=False, report=False)
     assert r.complete and r.lost == 0 and r.errors == 0
-    assert r.skipped == len(ok_before) and r.ran == N_RUNS - len(ok_before)
+    assert r.skipped == len(ok_before) and r.ran == KILL_RUNS - len(ok_before)
     lines = _lines(out / C.RESULTS_FILE)
     _ok_keys_once(lines)
     assert lost_keys <= {C.record_key(x) for x in lines[len(before) :]}  # flown again
@@ -307,11 +368,16 @@ def test_dask_scheduler_gone_mid_campaign_stops_cleanly(clean, tmp_path):
     assert _strip(C.read_results(out)) == ref
 
 
-def test_workers_that_keep_dying_stop_the_campaign_cleanly(clean, tmp_path):
+def test_workers_that_keep_dying_stop_the_campaign_cleanly(clean_kill, tmp_path):
     """Every pool worker killed as soon as it appears (a machine out of memory): the campaign
     stops after MAX_LOST_ROUNDS x slots units in a row are lost, with a message, instead of
-    flying every run into a dead pool; --resume completes it later."""
-    camp, ref = clean
+    flying every run into a dead pool; --resume completes it later.
+
+    Every unit is long (LONG_CAMP: its fresh worker's start-up, then a few tenths of a second of
+    work) and the killer looks every 20 ms, so no unit finishes before its worker is killed:
+    every unit is lost, and the stop comes within the same bounds whatever the machine's load."""
+    camp = _write(tmp_path, LONG_CAMP)
+    ref = [x for x in clean_kill[1] if x["scenario"] == "long"]  # the same variant's records
     out = tmp_path / "dying"
     stop = threading.Event()
 
@@ -321,7 +387,7 @@ def test_workers_that_keep_dying_stop_the_campaign_cleanly(clean, tmp_path):
             for p in pids:
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(p, signal.SIGKILL)
-            stop.wait(0.01)
+            stop.wait(0.02)
 
     t = threading.Thread(target=killer, daemon=True)
     t.start()
@@ -331,14 +397,68 @@ def test_workers_that_keep_dying_stop_the_campaign_cleanly(clean, tmp_path):
         stop.set()
         t.join(30)
     assert r.stopped_by == "workers" and "--resume" in r.stopped and not r.complete
+    assert r.ran == 0 and r.lost >= 1
     lines = _lines(out / C.RESULTS_FILE)
     assert lines and all(x["status"] == C.STATUS_LOST for x in lines)
-    n = C.MAX_LOST_ROUNDS * 2 * 2  # units of 1 seed, 2 workers x 2 slots each
+    # 8 units of 1 seed, each lost, then lost again alone: 16 lost units on offer, and the
+    # stop comes once 12 in a row are lost (2 workers x 2 slots each)
+    n = C.MAX_LOST_ROUNDS * 2 * 2
     assert n <= len(lines) < n + 4  # the last wait brought at most a round more
     assert any("lost again when flown alone" in x["error"] for x in lines)
-    r2 = C.run_campaign(camp, out, resume=True, progress=False, report=False)
-    assert r2.complete and r2.ran == N_RUNS and r2.skipped == 0
+    r2 = C.run_campaign(camp, out, resume=True, workers=2, progress=False, report=False)
+    assert r2.complete and r2.ran == len(ref) and r2.skipped == 0 and r2.errors == 0
+    _ok_keys_once(_lines(out / C.RESULTS_FILE))
     assert _strip(C.read_results(out)) == ref
+
+
+def test_broken_pool_does_not_wait_forever_for_a_unit_still_running(clean):
+    """A broken pool fails all its futures at once; one that still runs after ``break_wait_s``
+    (which cancel() cannot stop) is recorded lost at once, never waited for (its exception()
+    would block until it ends: maybe never). Real futures: one failed with the break, one
+    finished before it, one still queued, one running that never ends, and one of another
+    pool, which stays pending."""
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    c = C.load_campaign(clean[0])
+    units = C.plan_units(c, C.expand_variants(c), set(), 2)
+    payloads = [u.payload(c.metrics, c.fail_above, 1) for u in units[:5]]
+    ex = C._PoolExecutor(1)  # its pool starts no process until a submission
+    ex.break_wait_s = 0.2
+    old_pool = ex.pool
+    futs = []
+    for k, p in enumerate(payloads):
+        f = Future()
+        f.payload, f.pool = p, (old_pool if k < 4 else object())
+        futs.append(f)
+    broke, fin, queued, running, other = futs
+    broke.set_exception(BrokenProcessPool("A child process terminated abruptly"))
+    fin.set_result(C.lost_records(fin.payload, "a stand-in result"))
+    assert running.set_running_or_notify_cancel()  # running: cancel() now returns False
+    got: list = []
+    t = threading.Thread(target=lambda: got.append(ex.wait_any(futs)), daemon=True)
+    t.start()
+    t.join(60.0)  # generous: the old code blocked here forever
+    try:
+        assert not t.is_alive(), "wait_any blocked on a future that never finishes"
+        out, rest = got[0]
+        assert rest == [other]  # another pool's unit: still pending
+        assert len(out) == 4 and ex.breaks == 1 and ex.pool is not old_pool
+        by = {id(p): recs for p, recs in out}  # each unit's records, by its payload
+        assert by[id(fin.payload)] == fin.result()  # finished before the break: kept
+        why = {
+            broke: "BrokenProcessPool: A child process terminated abruptly",
+            queued: "cancelled with its broken pool",
+            running: "no answer 0.2 s after its pool broke",
+        }
+        for f, text in why.items():
+            recs = by[id(f.payload)]
+            assert [r["seed"] for r in recs] == f.payload["seeds"]
+            assert all(r["status"] == C.STATUS_LOST for r in recs)
+            assert {r["error"] for r in recs} == {f"worker lost: {text}"}
+    finally:
+        running.set_result([])  # lets a blocked thread (the old code) end
+        ex.close(cancel=True)
 
 
 # ---- full disks, unwritable folders -------------------------------------------------------------
@@ -367,10 +487,34 @@ class FreeSpaceOnWarning:
     def isatty(self):
         return False
 
-w = FreeSpaceOnWarning()
-r = C.run_campaign(sys.argv[3], sys.argv[4], progress=w, report=False)
-print(r.complete, r.ran, len(r.warnings), r.stopped)
-print(w.text, file=sys.stderr)
+class SlowOnWarning(FreeSpaceOnWarning):
+    # the disk stays full; each warning takes half a second to print, so the units in flight on the
+    # pool all finish meanwhile and the next wait brings several at once
+    def write(self, s):
+        self.text += s
+        if "cannot append" in s:
+            import time
+            time.sleep(0.5)
+        return len(s)
+
+if mode == "api":
+    w = FreeSpaceOnWarning()
+    r = C.run_campaign(sys.argv[3], sys.argv[4], progress=w, report=False)
+    print(r.complete, r.ran, len(r.warnings), r.stopped)
+    print(w.text, file=sys.stderr)
+else:  # "pool": 2 workers, and every unit's records as the pool hands them over, counted
+    import json
+    answered = []
+    wait_any = C._PoolExecutor.wait_any
+    def counted(self, pending):
+        out, rest = wait_any(self, pending)
+        answered.append([len(recs) for _, recs in out])
+        return out, rest
+    C._PoolExecutor.wait_any = counted
+    w = SlowOnWarning()
+    r = C.run_campaign(sys.argv[3], sys.argv[4], workers=2, progress=w, report=False)
+    print(json.dumps({"ran": r.ran, "stopped": r.stopped, "by": r.stopped_by, "answered": answered}))
+    print(w.text, file=sys.stderr)
 """
 
 
@@ -405,6 +549,30 @@ def test_disk_full_mid_campaign_stops_cleanly_then_resume_completes(clean, tmp_p
     assert "warning: cannot append" in p.stderr  # kept in memory and retried first
     lines = _lines(out / C.RESULTS_FILE)  # every line whole JSON, under the limit
     assert 0 < len(lines) < N_RUNS and (out / C.RESULTS_FILE).stat().st_size <= limit
+    r = C.run_campaign(camp, out, resume=True, progress=False, report=False)
+    assert r.complete and r.skipped == len(lines) and r.ran == N_RUNS - len(lines)
+    _ok_keys_once(_lines(out / C.RESULTS_FILE))
+    assert _strip(C.read_results(out)) == ref
+
+
+def test_disk_full_with_several_units_finished_at_once_counts_them_all(clean, tmp_path):
+    """The storage stop comes while a wait brought several finished units (2 pool workers; a
+    slow warning lets all in flight finish): every one of them is counted and named in the stop
+    message, none dropped unsaved and uncounted behind the failing write."""
+    camp, ref = clean
+    out = tmp_path / "full-pool"
+    line = len(json.dumps(ref[0], sort_keys=True)) + 40
+    limit = max(_plan_bytes(camp) + 1, 5 * line)  # as above: about 5 of the 12 runs fit
+    p = _fsize_child(limit, "pool", str(camp), str(out))
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert res["by"] == "storage" and "(File too large, 3 tries)" in res["stopped"]
+    assert p.stderr.count("warning: cannot append") == C.MAX_WRITE_FAILURES - 1
+    handed = sum(sum(a) for a in res["answered"])  # every run a worker finished and returned
+    lines = _lines(out / C.RESULTS_FILE)
+    assert 0 < len(lines) < handed and res["ran"] == handed
+    m = re.search(r"; (\d+) finished run\(s\) were not saved", res["stopped"])
+    assert m and int(m.group(1)) == handed - len(lines), res["stopped"]
     r = C.run_campaign(camp, out, resume=True, progress=False, report=False)
     assert r.complete and r.skipped == len(lines) and r.ran == N_RUNS - len(lines)
     _ok_keys_once(_lines(out / C.RESULTS_FILE))
