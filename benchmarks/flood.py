@@ -18,8 +18,8 @@ Printed, per phase: the vehicle's loop figures from its ``events.jsonl`` ``loop_
 p99 = median and worst window p99, max, overruns, CPU %), the real commands sent, the attempts
 (retransmissions every 0.3 s included), answered and answered at the first attempt, the
 largest height error against the reference; for the flood: the achieved rate, total sent, send
-errors, the sender's CPU, the vehicle's receive totals (datagrams read, dropped over its poll
-budget, polls that hit the read cap) and the kernel's drops on the vehicle's socket
+errors, the sender's CPU, the vehicle's receive totals (datagrams read, dropped when a receive
+backlog overflowed, polls that hit the read cap) and the kernel's drops on the vehicle's socket
 (``/proc/net/udp``).
 
 Usage: ``python benchmarks/flood.py [--rate 20000] [--duration 30] [--json]``. Bounded: the
