@@ -17,6 +17,7 @@ Stream schedules are in simulation ticks (a 50 Hz stream every 20 ticks), so at 
 from __future__ import annotations
 
 import io
+import itertools
 import math
 import struct
 import time
@@ -190,6 +191,14 @@ POLL_BUDGET_S = 4.0e-4
 #: past the budget, this many more of the partner's datagrams are still handled per poll, so a
 #: ground station's command is answered even when others flood the port
 MAX_PARTNER_PER_POLL = 8
+#: ... and this many control datagrams (RX_CONTROL_IDS: heartbeats, commands, parameters,
+#: missions, setpoints, fault, reset and signing messages) of the other senders, the earliest
+#: among the first RX_SCAN waiting, so a ground station that is not (or no longer) the partner
+#: is still heard
+MAX_OTHER_CONTROL_PER_POLL = 4
+RX_SCAN = 256
+#: the backlogs of one link hold at most this many bytes (the oldest of the others' go first)
+RX_BACKLOG_BYTES = 1 << 20
 #: the budget while the vehicle holds without ticking (paused at t = 0, between run resets) [s]:
 #: the hold loops poll every 5 ms, and a scenario upload must not be starved
 HOLD_POLL_BUDGET_S = 4.0e-3
@@ -197,6 +206,14 @@ HOLD_POLL_BUDGET_S = 4.0e-3
 #: time], and to a STATUSTEXT at most every RX_WARN_PERIOD_S
 RX_REPORT_PERIOD_S = 1.0
 RX_WARN_PERIOD_S = 10.0
+RX_CONTROL_IDS: frozenset[int] = RELIABLE_MSG_IDS | frozenset(
+    {
+        mav.MAVLINK_MSG_ID_HEARTBEAT,
+        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+        mav.MAVLINK_MSG_ID_SETUP_SIGNING,
+        mav.MAVLINK_MSG_ID_QFTC_SCENARIO_CHUNK,
+    }
+)
 
 
 _SETUP_SIGNING_ID = mav.MAVLINK_MSG_ID_SETUP_SIGNING
@@ -242,6 +259,7 @@ class Link:
     #: datagrams read and not handled yet: from the partner (where the streams go), from others
     rx_partner: deque[tuple[bytes, Any]] = field(default_factory=deque)
     rx_other: deque[tuple[bytes, Any]] = field(default_factory=deque)
+    rx_bytes: int = 0  # held by both backlogs
 
     @property
     def ep(self) -> UdpEndpoint | None:
@@ -295,6 +313,7 @@ class MavNode:
         )
         self._rx_reported: dict[str, int] = dict(self.rx_stats)
         self._rx_report_wall = 0.0
+        self._rx_turn = 0  # which link the next poll serves first
         self._rx_warn_wall = -math.inf
         try:
             for name, bind, remote in (
@@ -483,17 +502,20 @@ class MavNode:
         """Receive and handle what is waiting on every link (non-blocking), within bounds.
 
         Per link at most :data:`MAX_RX_PER_POLL` datagrams are read into the link's backlogs:
-        one for its partner (the address the streams go to: the ground station), one for every
-        other sender, each bounded by :data:`RX_BACKLOG` (overflow drops the oldest, counted in
-        ``rx_stats["dropped"]``). Then the partner's backlog is handled, then the others', in
-        arrival order, until :data:`POLL_BUDGET_S` of wall time is spent
-        (:data:`HOLD_POLL_BUDGET_S` while the vehicle holds without ticking); the budget is
-        checked before each datagram and shared by all links. Past it, up to
-        :data:`MAX_PARTNER_PER_POLL` more of the partner's datagrams are still handled. What is
-        left waits for the next poll. So a flood costs the loop a bounded time per tick, and a
-        ground station's command in it is answered. The UDP partner moves only to the sender of
-        a ground station's message (:meth:`_moves_partner`; signed, when signing is on), just
-        before that datagram's messages are handled, so replies go to the sender."""
+        one for its partner (the address the streams go to: the ground station; every datagram
+        of a link without addresses, e.g. Zenoh), one for every other sender. The backlogs of a
+        link hold at most :data:`RX_BACKLOG` datagrams each and :data:`RX_BACKLOG_BYTES` in all;
+        an overflow drops the oldest (the others' first), counted in ``rx_stats["dropped"]``.
+        Links are served in turn (the first one rotates): the partner's backlog, then the
+        others', in arrival order, until :data:`POLL_BUDGET_S` of wall time is spent
+        (:data:`HOLD_POLL_BUDGET_S` while the vehicle holds without ticking), checked before
+        each datagram and shared by all links. Past it, per link, up to
+        :data:`MAX_PARTNER_PER_POLL` more of the partner's datagrams and
+        :data:`MAX_OTHER_CONTROL_PER_POLL` control datagrams of the others are still handled.
+        What is left waits for the next poll. So a flood costs the loop a bounded time per
+        tick, and a ground station's command in it is answered. The UDP partner moves only to
+        the sender of a ground station's message (:meth:`_moves_partner`; signed, when signing
+        is on); that sender's datagrams still waiting move with it, in order."""
         st = self.rx_stats
         for lk in self.links:
             if lk.closed:
@@ -511,17 +533,25 @@ class MavNode:
                 st["polls_at_cap"] += 1
             partner = ep.remote if ep is not None else None
             for item in got:
-                q = lk.rx_partner if partner is not None and item[1] == partner else lk.rx_other
+                mine = ep is None or item[1] == partner
+                q = lk.rx_partner if mine else lk.rx_other
                 q.append(item)
+                lk.rx_bytes += len(item[0])
                 if len(q) > RX_BACKLOG:
-                    q.popleft()
+                    lk.rx_bytes -= len(q.popleft()[0])
                     st["dropped"] += 1
+            while lk.rx_bytes > RX_BACKLOG_BYTES:
+                q = lk.rx_other or lk.rx_partner
+                lk.rx_bytes -= len(q.popleft()[0])
+                st["dropped"] += 1
         budget = HOLD_POLL_BUDGET_S if getattr(self.veh, "paused", False) else POLL_BUDGET_S
         t_end = time.perf_counter() + budget
-        for lk in self.links:
+        k = len(self.links)
+        first = self._rx_turn % k if k else 0
+        self._rx_turn += 1
+        for lk in self.links[first:] + self.links[:first]:
             if lk.closed:
                 continue
-            ep = lk.ep
             extra = MAX_PARTNER_PER_POLL
             q = lk.rx_partner
             while q:
@@ -529,16 +559,43 @@ class MavNode:
                     if extra <= 0:
                         break
                     extra -= 1
-                data, addr = q.popleft()
-                self._handle_datagram(lk, ep, data, addr)
+                self._handle_queued(lk, q.popleft())
             q = lk.rx_other
             while q and time.perf_counter() <= t_end:
-                data, addr = q.popleft()
-                self._handle_datagram(lk, ep, data, addr)
+                self._handle_queued(lk, q.popleft())
+            if q:  # the budget is spent: the earliest few control datagrams of the others
+                picked = [
+                    i
+                    for i, (data, _) in enumerate(itertools.islice(q, RX_SCAN))
+                    if _raw_msgid(data) in RX_CONTROL_IDS
+                ][:MAX_OTHER_CONTROL_PER_POLL]
+                items = [q[i] for i in picked]
+                for i in reversed(picked):
+                    del q[i]
+                for item in items:
+                    self._handle_queued(lk, item)
             self._count_signing(lk)
         self._report_rx()
         if self.uploads:
             self._mission_retries()
+
+    def _handle_queued(self, lk: Link, item: tuple[bytes, Any]) -> None:
+        """Handle one datagram from a backlog; if it made its sender the partner, that sender's
+        datagrams still waiting among the others' move to the front of the partner's backlog,
+        in their order (so one sender's messages are never handled out of order)."""
+        data, addr = item
+        lk.rx_bytes -= len(data)
+        ep = lk.ep
+        before = ep.remote if ep is not None else None
+        self._handle_datagram(lk, ep, data, addr)
+        if ep is not None and ep.remote != before and lk.rx_other:
+            new = ep.remote
+            moved = [it for it in lk.rx_other if it[1] == new]
+            if moved:
+                kept = [it for it in lk.rx_other if it[1] != new]
+                lk.rx_other.clear()
+                lk.rx_other.extend(kept)
+                lk.rx_partner.extendleft(reversed(moved))
 
     @property
     def rx_backlog(self) -> int:

@@ -30,7 +30,21 @@ MAX_DATAGRAM = 65507
 
 
 def _host(h: str | None) -> str:
-    return "127.0.0.1" if h in ("", None) else str(h)
+    """The numeric IPv4 address of ``h`` ("" or None: 127.0.0.1), so that a remote given by
+    name ("localhost") compares equal to the addresses recvfrom() reports; a name that does not
+    resolve is kept as given (sendto reports the error, counted)."""
+    if h in ("", None):
+        return "127.0.0.1"
+    h = str(h)
+    try:
+        socket.inet_aton(h)
+        return h
+    except OSError:
+        pass
+    try:
+        return str(socket.getaddrinfo(h, None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0])
+    except OSError:
+        return h
 
 
 class UdpEndpoint:

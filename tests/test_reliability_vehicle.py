@@ -134,9 +134,11 @@ def test_poll_budget_defers_a_flood_but_answers_the_ground_station(
 ):
     """With the poll's budget spent before the first datagram, a flood from another port
     (junk and another system's ATTITUDE; a ground station's HEARTBEATs of system 77; or
-    PARAM_REQUEST_LISTs, each worth 82 replies) is not handled in that poll, waits in the
-    backlog, overflows it (the oldest dropped and counted), while the ground station's
-    command behind it is answered in the first poll (in process, no loop)."""
+    PARAM_REQUEST_LISTs, each worth 82 replies) waits in the backlog and overflows it (the
+    oldest dropped and counted), while the ground station's command is answered in the first
+    poll. Of a control flood only MAX_OTHER_CONTROL_PER_POLL datagrams are handled per poll;
+    when it takes the streams (signing off: a ground station's message moves them), the real
+    ground station, now one of the others, is still answered (in process, no loop)."""
     port = free_port()
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", port))
@@ -156,19 +158,34 @@ def test_poll_budget_defers_a_flood_but_answers_the_ground_station(
             f = frames[i % len(frames)]
             flooder.sendto(os.urandom(40) if f is None else f, addr)
         me = lm.Codec(255, 190)
-        gcs.sendto(
-            me.encode(mav.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)), addr
-        )
+
+        def command() -> None:
+            gcs.sendto(
+                me.encode(mav.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)),
+                addr,
+            )
+
+        command()
         monkeypatch.setattr(N, "POLL_BUDGET_S", -1.0)  # spent before the first datagram
         monkeypatch.setattr(N, "MAX_RX_PER_POLL", 200)
         monkeypatch.setattr(N, "RX_BACKLOG", 100)
         node.poll()
         assert node.rx_stats["datagrams"] == 151
         assert node.rx_stats["dropped"] == 50  # the backlog of others overflowed: oldest out
-        assert node.rx_backlog == 100  # the rest wait; nothing of the flood was handled
-        acks = _acks(me, gcs, 512)  # the partner's command was, in this very poll
+        control = flood_kind != "junk"
+        handled = N.MAX_OTHER_CONTROL_PER_POLL if control else 0
+        assert node.rx_backlog == 100 - handled  # the rest wait
+        acks = _acks(me, gcs, 512)  # the partner's command was handled, in this very poll
         assert acks and acks[0].result == 0
-        assert node.links[0].ep.remote == ("127.0.0.1", port)  # the flood never moved it
+        ep = node.links[0].ep
+        if control:  # a ground station's message (unsigned) took the streams
+            assert ep.remote == flooder.getsockname()
+            command()  # the real ground station, now one of the others, is still heard
+            node.poll()
+            acks = _acks(me, gcs, 512)
+            assert acks and acks[0].result == 0
+        else:
+            assert ep.remote == ("127.0.0.1", port)  # junk never moves it
         monkeypatch.setattr(N, "POLL_BUDGET_S", 1.0)
         node.poll()  # with time again, the backlog is handled
         assert node.rx_backlog == 0
@@ -180,6 +197,64 @@ def test_poll_budget_defers_a_flood_but_answers_the_ground_station(
     assert any(e["event"] == "rx_dropped" and e["total_dropped"] == 50 for e in ev)
     totals = [e for e in ev if e["event"] == "link_totals"][-1]
     assert totals["dropped"] == 50 and totals["links"]["GCS"]["decoded"] >= 1
+
+
+def test_backlogs_are_bounded_in_bytes(tmp_path, monkeypatch):
+    """Large datagrams fill the backlog's byte bound before its count: the oldest go first,
+    counted, and what is held stays within the bound (in process, the budget spent)."""
+    veh, node = _in_process_vehicle(tmp_path, free_port())
+    f = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    f.bind(("127.0.0.1", 0))
+    try:
+        monkeypatch.setattr(N, "POLL_BUDGET_S", -1.0)
+        monkeypatch.setattr(N, "RX_BACKLOG_BYTES", 10_000)
+        for _ in range(20):
+            f.sendto(os.urandom(1000), node.ports["GCS"])
+        deadline = time.monotonic() + 5.0
+        while node.rx_stats["datagrams"] < 20 and time.monotonic() < deadline:
+            node.poll()
+            time.sleep(0.001)
+        lk = node.links[0]
+        assert node.rx_stats["dropped"] == 10 and node.rx_backlog == 10
+        assert lk.rx_bytes == 10_000 == sum(len(d) for d, _ in lk.rx_other)
+    finally:
+        f.close()
+        veh.close()
+
+
+def test_a_new_partners_waiting_datagrams_keep_their_order(tmp_path, monkeypatch):
+    """A sender that becomes the partner while its earlier datagrams wait among the others':
+    those move ahead of its later ones, so PARAM_SET 3.0 then 4.0 ends at 4.0 (in process,
+    the budget spent, one control datagram of the others a poll)."""
+    veh, node = _in_process_vehicle(tmp_path, free_port())
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b.bind(("127.0.0.1", 0))
+    try:
+        addr = node.ports["GCS"]
+        me = lm.Codec(255, 190)
+
+        def param_set(v: float) -> bytes:
+            return me.encode(mav.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", v, 9))
+
+        monkeypatch.setattr(N, "POLL_BUDGET_S", -1.0)
+        monkeypatch.setattr(N, "MAX_OTHER_CONTROL_PER_POLL", 1)
+        b.sendto(me.encode(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)), addr)
+        b.sendto(param_set(3.0), addr)
+        deadline = time.monotonic() + 5.0
+        while node.rx_stats["datagrams"] < 2 and time.monotonic() < deadline:
+            node.poll()  # the HEARTBEAT: b is the partner; its PARAM_SET 3.0 moves with it
+            time.sleep(0.001)
+        assert node.links[0].ep.remote == b.getsockname()
+        b.sendto(param_set(4.0), addr)
+        deadline = time.monotonic() + 5.0
+        while (node.rx_stats["datagrams"] < 3 or node.rx_backlog) and time.monotonic() < deadline:
+            node.poll()
+            time.sleep(0.001)
+        assert node.rx_backlog == 0
+        assert veh.params["MIS_TAKEOFF_ALT"] == pytest.approx(4.0)
+    finally:
+        b.close()
+        veh.close()
 
 
 def test_only_a_ground_stations_messages_move_the_streams(tmp_path):
