@@ -199,6 +199,56 @@ def test_poll_budget_defers_a_flood_but_answers_the_ground_station(
     assert totals["dropped"] == 50 and totals["links"]["GCS"]["decoded"] >= 1
 
 
+def test_a_zenoh_link_is_served_while_the_udp_port_is_flooded(tmp_path, monkeypatch):
+    """A vehicle with a UDP GCS link and a Zenoh link (peer, loopback); junk floods the UDP
+    port with the budget spent before the first datagram: a command over Zenoh is still
+    answered (a link without addresses is all partner, and links are served in turn)."""
+    from link.transport import free_port as free_tcp_port
+    from link.zenoh_link import ZenohTransport
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    cfg = VehicleConfig(
+        speed=1.0,
+        gcs_udp=("127.0.0.1", free_port()),
+        bind_gcs=("127.0.0.1", 0),
+        api_udp=None,
+        bind_api=None,
+        log_dir=tmp_path,
+        zenoh_listen=(ep,),
+    )
+    veh = Vehicle(cfg)
+    node = MavNode(veh)
+    veh.attach_node(node)
+    f = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    f.bind(("127.0.0.1", 0))
+    try:
+        with ZenohTransport("gcs", "1", connect=[ep]) as z:
+            deadline = time.monotonic() + 10.0
+            while not z.vehicles() and time.monotonic() < deadline:
+                node.poll()
+                z.wait(0.02)
+            assert z.vehicles() == ["1"]
+            monkeypatch.setattr(N, "POLL_BUDGET_S", -1.0)
+            me = lm.Codec(255, 190)
+            cmd = me.encode(mav.MAVLink_command_long_message(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0))
+            acks: list[Any] = []
+            deadline = time.monotonic() + 10.0
+            while not acks and time.monotonic() < deadline:
+                for _ in range(50):
+                    f.sendto(os.urandom(60), node.ports["GCS"])
+                z.send(cmd, reliable=True)
+                for _ in range(5):
+                    node.poll()
+                    time.sleep(0.002)
+                for data in z.recv_all():
+                    acks += [m for m in me.parse(data) if m.get_type() == "COMMAND_ACK"]
+            assert acks and acks[0].command == 512 and acks[0].result == 0
+            assert node.rx_stats["datagrams"] > 50  # the flood was there
+    finally:
+        f.close()
+        veh.close()
+
+
 def test_backlogs_are_bounded_in_bytes(tmp_path, monkeypatch):
     """Large datagrams fill the backlog's byte bound before its count: the oldest go first,
     counted, and what is held stays within the bound (in process, the budget spent)."""
