@@ -34,7 +34,7 @@ from firmware_sim.errors import ConfigError
 from firmware_sim.model.faults import ACTUATOR_CHANNELS, SENSOR_CHANNELS, FaultSegment
 from firmware_sim.model.faults import parse_segment as _parse_segment
 from link import frames as fr
-from link.mavlink import Codec, dialect, split_frames, tlog_write
+from link.mavlink import Codec, dialect, enum_codes, split_frames, tlog_write
 from link.transport import RELIABLE_MSG_IDS, Transport, UdpTransport
 from link.udp import UdpEndpoint
 
@@ -82,16 +82,9 @@ GARBAGE_NOISE = {
 WRONG_BIAS = {FAIL_UNIT_GYRO: 0.2, FAIL_UNIT_GPS: 0.5, FAIL_UNIT_MOTOR: 1.0}
 
 # QFTC enums (link/dialect/quadftc.xml)
-QFTC_KINDS = {
-    1: "bias",
-    2: "loe",
-    3: "stuck",
-    4: "stuck_hold",
-    5: "drift",
-    6: "weierstrass",
-    7: "noise",
-}
-QFTC_KIND_CODE = {v: k for k, v in QFTC_KINDS.items()}
+#: QFTC_FAULT_TYPE code by fault kind, and back (the dialect's enum)
+QFTC_KIND_CODE = enum_codes("QFTC_FAULT_TYPE")
+QFTC_KINDS = {v: k for k, v in QFTC_KIND_CODE.items()}
 QFTC_KIND_PARAMS = {
     "bias": ("value",),
     "loe": ("fraction",),

@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from link import frames as fr
-from link.mavlink import Codec, dialect, tlog_write
+from link.mavlink import Codec, dialect, enum_codes, tlog_write
 from link.transport import open_transport, parse_url
 
 __all__ = [
@@ -150,16 +150,9 @@ MISSION_RESULT_NAMES = {
 }
 
 # ---- our fault messages (link/dialect/quadftc.xml) ---------------------------------------------
-FAULT_CHANNELS = ("fa1", "fa2", "fa3", "fa4", "fs1", "fs2", "fs3", "fs4", "fs5", "fs6")
-FAULT_TYPES = {
-    "bias": 1,
-    "loe": 2,
-    "stuck": 3,
-    "stuck_hold": 4,
-    "drift": 5,
-    "weierstrass": 6,
-    "noise": 7,
-}
+#: channel names by their QFTC_FAULT_CHANNEL code (index = code) and QFTC_FAULT_TYPE codes
+FAULT_CHANNELS = tuple(enum_codes("QFTC_FAULT_CHANNEL"))
+FAULT_TYPES = enum_codes("QFTC_FAULT_TYPE")
 #: the parameters each fault type needs (all others are sent as NaN)
 FAULT_PARAMS = {
     "bias": ("value",),

@@ -263,6 +263,19 @@ def dialect() -> Any:
     return _mav
 
 
+def enum_codes(enum: str) -> dict[str, int]:
+    """The entries of a dialect enum as ``{short lower-case name: value}``, in value order,
+    without its ``..._NONE``/``..._ALL`` and ``..._ENUM_END`` entries: for QFTC_FAULT_TYPE,
+    ``{"bias": 1, "loe": 2, ...}``. The dialect XML is the one place these codes are written."""
+    out: dict[str, int] = {}
+    prefix = enum + "_"
+    for value, entry in sorted(_mav.enums[enum].items()):
+        short = entry.name.removeprefix(prefix)
+        if short not in ("NONE", "ALL", "ENUM_END"):
+            out[short.lower()] = int(value)
+    return out
+
+
 def mavsdk_xml(xml_path: Path = XML_PATH) -> str:
     """Our XML without its ``<include>`` elements, for MAVSDK's ``MavlinkDirect.load_custom_xml``
     (MAVSDK already knows common.xml and cannot resolve includes in an XML string)."""

@@ -481,3 +481,13 @@ def test_tlog_is_read_by_mavlogdump(tmp_path):
     out = ours.stdout.decode()
     assert ours.returncode == 0, ours.stderr.decode()
     assert "QFTC_LOOP_STATS" in out and "QFTC_FAULT_ACK" in out and out.count("HEARTBEAT") == 2
+
+
+def test_fault_enums_match_the_models_codes():
+    """The dialect's QFTC_FAULT_TYPE / QFTC_FAULT_CHANNEL (where the ground station and the
+    vehicle's node take their codes from) agree with the fault model's own codes."""
+    from firmware_sim.model.faults import ACTUATOR_CHANNELS, KIND_CODES, SENSOR_CHANNELS
+    from link.mavlink import enum_codes
+
+    assert enum_codes("QFTC_FAULT_TYPE") == KIND_CODES
+    assert tuple(enum_codes("QFTC_FAULT_CHANNEL")) == ACTUATOR_CHANNELS + SENSOR_CHANNELS
