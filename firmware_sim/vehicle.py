@@ -1411,9 +1411,11 @@ class Vehicle:
         """Which of the loop's signals after this step is not finite ("" when all are): the
         observer's estimate and state, the commanded and applied inputs (the log row)."""
         sim = self.sim
+        row = self.last_row
+        if np.isfinite(row).all() and np.isfinite(sim.obs_state[0]).all():
+            return ""  # the common case: one check of the log row (it holds est, u_cmd, u)
         if not (np.isfinite(sim.est[0]).all() and np.isfinite(sim.obs_state[0]).all()):
             return "non-finite estimate"
-        row = self.last_row
         if not np.isfinite(row[K.LOG_SLICES["u_cmd"].start : K.LOG_SLICES["u"].stop]).all():
             return "non-finite control input"
         return ""
