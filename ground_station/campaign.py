@@ -1548,6 +1548,14 @@ def run_campaign(
             ) from None
         if scheduler is not None:
             raise ConfigError("--live", "live", "with --scheduler", "one of --live, --scheduler")
+        if (
+            isinstance(live_sysid, bool)
+            or not isinstance(live_sysid, int)
+            or not 1 <= live_sysid <= 255
+        ):
+            raise ConfigError(
+                "--live-sysid", "live_sysid", f"got {live_sysid!r}", "an integer in 1..255"
+            )
         if live_target != "spawn":  # before any output: an unreachable vehicle writes nothing
             live_conn = open_live_target(
                 live_target,

@@ -102,6 +102,26 @@ def test_live_urls(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_bad_live_options_are_clear_errors(tmp_path, capsys):
+    """A bad --live-sysid or --live-signing-key file: exit 2 naming the flag, nothing written."""
+    from ground_station import cli
+
+    camp = _write(tmp_path)
+    key = tmp_path / "key.txt"
+    key.write_text("not hex")
+    url = f"udp://127.0.0.1:{free_port()}"
+    for extra, flag, want in (
+        (["--live-sysid", "0"], "--live-sysid", "an integer in 1..255"),
+        (["--live-signing-key", str(key)], "--live-signing-key", "64 hex digits"),
+    ):
+        out = tmp_path / "o"
+        argv = ["campaign", str(camp), "--live", url, "--out", str(out), "--quiet", *extra]
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err
+        assert flag in err and want in err, err
+        assert not out.exists()
+
+
 def test_toml_round_trip_of_a_variant():
     c = C.load_campaign(C.paper_campaign_path())
     for v in C.expand_variants(c):
