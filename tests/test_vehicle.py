@@ -4,6 +4,7 @@ SIGKILL). Every socket binds 127.0.0.1; every wait is bounded."""
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 import signal
@@ -24,6 +25,7 @@ from firmware_sim.config.scenario import parse_scenario
 from firmware_sim.sim.simulation import Simulation
 from firmware_sim.vehicle.config import VehicleConfig
 from firmware_sim.vehicle.core import SimVehicle
+from firmware_sim.vehicle.loop import TIMER_SLACK_NS, set_timer_slack
 from firmware_sim.vehicle.mavlink.node import MavNode
 from firmware_sim.vehicle.statelog import read_state_log
 from link import frames
@@ -713,3 +715,23 @@ def test_legacy_float_mission_items_convert_in_every_frame():
     local = make("MISSION_ITEM", defaults=True, frame=1, x=10.0, y=-2.5, z=-3.0, seq=1)
     loc = _ItemInt(local)
     assert (loc.frame, loc.x, loc.y) == (1, 100000, -25000)  # 1e-4 m, as MISSION_ITEM_INT
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_TIMERSLACK is Linux's")
+def test_loop_thread_timer_slack_is_cut():
+    """The pacing's short spin relies on the loop thread's timer slack being cut from the
+    kernel's 50 us to TIMER_SLACK_NS; the kernel, asked for the thread's slack, says so."""
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    seen: dict[str, Any] = {}
+
+    def body() -> None:
+        seen["before"] = prctl(30, 0, 0, 0, 0)  # PR_GET_TIMERSLACK: the thread's slack [ns]
+        seen["ok"] = set_timer_slack(TIMER_SLACK_NS)
+        seen["after"] = prctl(30, 0, 0, 0, 0)
+
+    th = threading.Thread(target=body)  # not the test process's main thread
+    th.start()
+    th.join()
+    assert seen["ok"] is True
+    assert seen["after"] == TIMER_SLACK_NS
+    assert seen["before"] != TIMER_SLACK_NS

@@ -2,16 +2,19 @@
 
 One pass: the node polls its non-blocking links, the vehicle steps one tick, the node sends the
 telemetry due. Tick n is due at ``t0 + n dt / speed``: the loop sleeps until
-:data:`SPIN_MARGIN_S` before it, then spins; when late it runs the next ticks back to back
-(catching up in simulation time) and counts an overrun for every tick whose work ended after
-the next deadline. Deadlines are never re-based, so it never drifts (docs/vehicle.md, "The
-loop").
+:data:`SPIN_MARGIN_S` before it (on Linux with the thread's timer slack cut to
+:data:`TIMER_SLACK_NS`, so the sleep ends on time), then spins; when late it runs the next ticks
+back to back (catching up in simulation time) and counts an overrun for every tick whose work
+ended after the next deadline. Deadlines are never re-based, so it never drifts
+(docs/vehicle.md, "The loop").
 """
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import os
+import sys
 import threading
 import time
 from typing import Any, Protocol
@@ -22,8 +25,14 @@ from firmware_sim.vehicle.logs import FLUSH_PERIOD_S, VehicleLogs
 from firmware_sim.vehicle.loopstats import LoopStats
 from link.dialect import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING
 
-#: the loop sleeps until this long before a deadline, then spins [s]
-SPIN_MARGIN_S = 3.0e-4
+#: the loop sleeps until this long before a deadline, then spins [s]: the spin is CPU spent
+#: waiting, so the margin is just above what a sleep overshoots on a quiet machine with the
+#: slack below (docs/vehicle.md, "The loop")
+SPIN_MARGIN_S = 1.0e-4
+#: the loop thread's timer slack on Linux [ns] (the kernel's default, 50 us, lets a sleep end
+#: up to that much late, which a larger spin would have to absorb)
+TIMER_SLACK_NS = 1000
+_PR_SET_TIMERSLACK = 29  # prctl option, linux/prctl.h
 #: a STATUSTEXT loop summary this often [s of wall time]
 STATUS_SUMMARY_S = 5.0
 
@@ -60,6 +69,8 @@ def run(veh: PacedVehicle) -> None:
     k_end = None if veh.cfg.max_sim_s is None else round(veh.cfg.max_sim_s / veh.dt) + veh.sim.k
     if veh.cfg.rt_priority > 0:
         set_rt_priority(veh, veh.cfg.rt_priority)
+    if period:
+        set_timer_slack(TIMER_SLACK_NS)
     gc.collect()
     gc.freeze()  # start-up objects leave the collector's generations: shorter GC pauses
     if veh.paused:
@@ -142,6 +153,18 @@ def set_rt_priority(veh: PacedVehicle, prio: int) -> None:
         veh.event("rt_priority", priority=prio)
     except (OSError, AttributeError, ValueError) as e:
         veh.say(MAV_SEVERITY_WARNING, f"SCHED_FIFO {prio} not allowed: {e}"[:50])
+
+
+def set_timer_slack(slack_ns: int) -> bool:
+    """Set the calling thread's timer slack [ns] (Linux ``prctl(PR_SET_TIMERSLACK)``); False
+    where there is no such call (other systems) or it fails, and the loop just spins longer."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def _periodic(veh: PacedVehicle, next_summary: float) -> None:
