@@ -4,6 +4,7 @@ files) read back by their consumers, and the documented commands."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -27,7 +28,8 @@ from firmware_sim.sim.simulation import Simulation
 from ground_station.cli import main
 from ground_station.demo import ROOT
 from ground_station.lab.campaign.reader import parse_campaign
-from ground_station.lab.tune.objective import fly
+from ground_station.lab.metrics import QUANTITIES
+from ground_station.lab.tune.objective import Flight, flight_cost, fly, score
 from ground_station.lab.tune.optimiser import run_generations, start
 from ground_station.lab.tune.spec import load_tune
 
@@ -83,6 +85,7 @@ def _write(tmp_path: Path, text: str, name: str = "t.toml") -> Path:
         (('"y.k" = { min = 0.1, max = 5.0 }', "velocity_source = {}"), "gains.velocity_source"),
         (('controller = "absmc"', 'controller = "nope"'), "controller"),
         (("[optimiser]", "[objective]\naggregate = \"max\"\n[optimiser]"), "objective.aggregate"),
+        (("[optimiser]", "[objective]\ncombine = \"min\"\n[optimiser]"), "objective.combine"),
         (('controller = "absmc"', 'controller = "absmc"\nstart = "missing.toml"'), "start"),
     ],
 )  # fmt: skip
@@ -97,6 +100,29 @@ def test_bad_tune_files_name_the_key_and_exit_2_before_any_flight(tmp_path, caps
     assert main(["tune", str(path), "--out", str(out)]) == 2
     assert key in capsys.readouterr().err
     assert not out.exists()  # nothing flew, nothing was written
+
+
+def test_combine_max_costs_a_flight_its_worst_cell(tmp_path):
+    """``combine = "max"``: a flight costs its largest weighted normalised RMSE, not their sum."""
+    spec = load_tune(_write(tmp_path, SMALL))
+    obj = dataclasses.replace(spec.objective, weights=dict.fromkeys(QUANTITIES, 1.0))
+    rmse = {"phi": 1.0, "theta": 4.0, "psi": 2.0, "x": 3.0, "y": 0.5, "z": 1.0}
+    f = Flight(rmse, None, 1.0, None, None, False)
+    norm = dict.fromkeys(QUANTITIES, 2.0)
+    assert flight_cost(obj, f, norm) == pytest.approx(11.5 / 2.0)
+    worst = dataclasses.replace(obj, combine="max")
+    assert flight_cost(worst, f, norm) == 2.0  # theta: 4 / 2
+    diverged = Flight(rmse, 21.0, 0.35, None, None, False)
+    assert flight_cost(worst, diverged, norm) == pytest.approx(2.0 + 100.0 * 1.65)
+    # and a candidate scores its worst (weighted) scenario rather than the scenarios' mean
+    (ts,) = spec.scenarios
+    two = (ts, dataclasses.replace(ts, id="other", weight=2.0))
+    calm = Flight(dict.fromkeys(QUANTITIES, 1.0), None, 1.0, None, None, False)
+    flights = {ts.id: [f, f], "other": [calm, calm]}  # worst cells 2.0 and 2 x 0.5
+    norms = {ts.id: norm, "other": norm}
+    mean = dataclasses.replace(spec, scenarios=two, objective=dataclasses.replace(obj))
+    assert score(mean, flights, norms) == pytest.approx((11.5 / 2 + 2.0 * 3.0) / 3.0)
+    assert score(dataclasses.replace(mean, objective=worst), flights, norms) == 2.0
 
 
 def test_tune_file_defaults_and_bounds(tmp_path):
@@ -230,14 +256,18 @@ def test_run_gains_refuses_another_family(tmp_path, capsys):
 SHIPPED = sorted((Path(__file__).resolve().parents[1] / "scenarios" / "tune").glob("*.toml"))
 
 
+#: the tune files whose results docs/tune.md compares controller against controller
+COMPARED = ("absmc", "pid", "indi")
+
+
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
 def test_shipped_tune_files_are_valid_with_the_same_budget(path):
     spec = load_tune(path)
-    first = load_tune(SHIPPED[0])
-    if path.stem in ("absmc", "pid", "indi"):  # the three compared: ten gains each
+    if path.stem in COMPARED:  # the three compared: ten gains each, the same budget
         assert len(spec.gains) == 10
-    for key in ("generations", "population", "train_seeds", "held_out_seeds", "objective"):
-        assert getattr(spec, key) == getattr(first, key), key
+        first = load_tune(SHIPPED[0].parent / f"{COMPARED[0]}.toml")
+        for key in ("generations", "population", "train_seeds", "held_out_seeds", "objective"):
+            assert getattr(spec, key) == getattr(first, key), key
     assert sorted(s.paper_n for s in spec.scenarios) == [1, 2, 3]
 
 

@@ -98,10 +98,12 @@ def normalisers(obj: Objective, ts: TrainScenario, baseline: Sequence[Flight]) -
 
 
 def flight_cost(obj: Objective, f: Flight, norm: Mapping[str, float]) -> float:
-    """One flight's cost: the weighted normalised RMSEs, plus ``divergence * (1 + the fraction of
+    """One flight's cost: the weighted normalised RMSEs (summed, or their largest with
+    ``combine = "max"``), plus ``divergence * (1 + the fraction of
     the run lost)`` when it diverged (or its gains broke the plug-in's rule), plus ``saturation``
     times the fraction of time saturated and ``effort`` times the effort."""
-    cost = sum(w * f.rmse[q] / norm[q] for q, w in obj.weights.items() if w)
+    terms = [w * f.rmse[q] / norm[q] for q, w in obj.weights.items() if w]
+    cost = float(np.max(terms)) if obj.combine == "max" else sum(terms)  # NaN propagates
     if f.invalid:
         return cost + 2.0 * obj.divergence
     if f.diverged_at_s is not None:
@@ -127,15 +129,19 @@ def score(
     norms: Mapping[str, Mapping[str, float]],
 ) -> float:
     """A candidate's objective over the training scenarios: the weighted mean over scenarios of
-    the aggregate over seeds of the flight costs."""
+    the aggregate over seeds of the flight costs; with ``combine = "max"``, the largest of the
+    weighted aggregates (the worst scenario, as a flight's cost is its worst cell)."""
     total = wsum = 0.0
+    worst = -math.inf
     for ts in spec.scenarios:
         if ts.weight <= 0:
             continue
         costs = [flight_cost(spec.objective, f, norms[ts.id]) for f in flights[ts.id]]
-        total += ts.weight * aggregate(spec.objective, costs)
+        agg = ts.weight * aggregate(spec.objective, costs)
+        total += agg
         wsum += ts.weight
-    return total / wsum
+        worst = max(worst, agg)
+    return worst if spec.objective.combine == "max" else total / wsum
 
 
 def summarise(flights: Sequence[Flight]) -> dict:

@@ -47,6 +47,7 @@ OBJECTIVE_KEYS = {
     "saturation",
     "effort",
     "aggregate",
+    "combine",
     "k",
     "q",
     "log_every",
@@ -56,6 +57,8 @@ OPTIMISER_KEYS = {"generations", "population", "seed", "sigma0"}
 METRICS = QUANTITIES
 NORMALISE = ("baseline", "paper")
 AGGREGATES = ("mean_std", "quantile")
+#: how a flight's per-quantity terms combine (docs/tune.md, "The objective")
+COMBINES = ("sum", "max")
 SCALES = ("linear", "log")
 
 
@@ -118,6 +121,8 @@ class Objective:
     saturation: float = 0.0
     effort: float = 0.0
     aggregate: str = "mean_std"
+    #: how one flight's weighted normalised RMSEs combine: "sum", or "max" (the worst cell)
+    combine: str = "sum"
     k: float = 1.0
     q: float = 0.9
     log_every: int = 50
@@ -327,6 +332,11 @@ def _parse_objective(raw: Any, source: str, scenarios: tuple[TrainScenario, ...]
         raise ConfigError(
             source, "objective.aggregate", f"got {agg!r}", '"mean_std" (mean + k std) or "quantile"'
         )
+    combine = raw.get("combine", "sum")
+    if combine not in COMBINES:
+        raise ConfigError(
+            source, "objective.combine", f"got {combine!r}", '"sum" or "max" (the worst cell)'
+        )
     q = _num(raw, "q", source, "objective.q", 0.9)
     if q > 1:
         raise ConfigError(source, "objective.q", f"got {q:g}", "a quantile in [0, 1]")
@@ -337,6 +347,7 @@ def _parse_objective(raw: Any, source: str, scenarios: tuple[TrainScenario, ...]
         saturation=_num(raw, "saturation", source, "objective.saturation", 0.0),
         effort=_num(raw, "effort", source, "objective.effort", 0.0),
         aggregate=agg,
+        combine=combine,
         k=_num(raw, "k", source, "objective.k", 1.0),
         q=q,
         log_every=_int(raw, "log_every", source, "objective.log_every", 50, 1),
