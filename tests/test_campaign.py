@@ -146,6 +146,41 @@ def test_the_documented_references_command_flies(tmp_path):
     assert all(r["status"] == "ok" and not r["diverged"] for r in recs)
 
 
+def test_pid_envelope_campaign_scales_only_the_velocity_sensor_faults():
+    """docs/tune.md's scenario-3 envelope: fs4 and fs5's Table 2 segments scaled 0-1, their
+    noise and every other fault as scenario 3 has them, over a grid of two PX4 parameters."""
+    env = load_campaign(paper_campaign_path().parent / "pid-envelope.toml")
+    assert env.controllers == ["pid", "pid-tuned", "indi", "indi-tuned", "absmc"]
+    vs = expand_variants(env)
+    assert len(vs) * len(env.controllers) * len(env.seeds) == 1_800
+    base = expand_variants(load_campaign(paper_campaign_path().parent / "tuned.toml"))[2].doc
+    v = next(v for v in vs if v.id == "s3[vel_fault=0.4,MPC_XY_P=0.5,MPC_XY_VEL_MAX=20]")
+    assert v.gains == {"controller": {"MPC_XY_P": 0.5, "MPC_XY_VEL_MAX": 20.0}}
+    for i, (f, f0) in enumerate(zip(v.doc["faults"], base["faults"], strict=True)):
+        if 17 <= i <= 26:  # fs4, fs5: bias 5 m/s, drift 0.6 m/s^2, loe, stuck, Weierstrass
+            assert f["channel"] in ("fs4", "fs5")
+            key = {"bias": "value", "drift": "rate", "loe": "fraction", "stuck": "value"}.get(
+                f["type"], "amplitude"
+            )
+            assert f[key] == pytest.approx(0.4 * f0[key])
+        else:
+            assert f == f0, i
+
+
+@pytest.mark.slow
+def test_pid_envelope_first_batch_diverges_without_the_velocity_faults(tmp_path):
+    """The envelope's first batch (the PID, velocity faults scaled to 0, MPC_XY_P 0.2,
+    MPC_XY_VEL_MAX 6): every seed still diverges, after 40 s, when the phi_dot gyro (fs1) sticks
+    (docs/tune.md, "Why the PID and INDI diverge in scenario 3")."""
+    path = paper_campaign_path().parent / "pid-envelope.toml"
+    res = run_campaign(load_campaign(path), tmp_path / "o", max_runs=5, progress=False,
+                       report=False)  # fmt: skip
+    recs = read_results(res.results)
+    assert {r["variant"] for r in recs} == {"s3[vel_fault=0,MPC_XY_P=0.2,MPC_XY_VEL_MAX=6]"}
+    assert {r["controller"] for r in recs} == {"pid"} and len(recs) == 5
+    assert all(r["diverged"] and 40.0 < r["diverged_at_s"] < 50.0 for r in recs)
+
+
 def test_tuned_campaign_flies_each_controller_as_shipped_and_tuned():
     tuned = load_campaign(paper_campaign_path().parent / "tuned.toml")
     assert [e.paper_n for e in tuned.scenarios] == [1, 2, 3]

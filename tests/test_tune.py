@@ -354,3 +354,22 @@ def test_ctrl_c_then_resume_from_the_command_line(tmp_path):
     assert {k: resumed["tuned"][k] for k in ("x.k", "y.k")} == {
         k: straight["best"][k] for k in ("x.k", "y.k")
     }
+
+
+@pytest.mark.slow
+def test_s3_fault_groups_benchmark_shows_which_faults_bring_the_pid_down():
+    """docs/tune.md's `python benchmarks/s3_faults.py` (one seed, the PID): the actuator faults
+    alone are flown to the end; the velocity sensor faults bring it down at the drift's onset
+    (20 s), the stuck phi_dot gyro in its stuck phase (40-50 s)."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "s3_faults.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--controllers", "pid", "--seeds", "0", "--json"],
+        capture_output=True, text=True, timeout=300, check=True,
+    )  # fmt: skip
+    rows = {"+".join(r["kept"]): r for r in json.loads(out.stdout)["rows"]}
+    assert len(rows) == 16
+    for kept in ("", "fa1", "fa4", "fa1+fa4"):
+        assert rows[kept]["diverged"] == 0, kept
+    assert rows["fs4+fs5"]["diverged"] == 1 and 20.0 < rows["fs4+fs5"]["first_s"] < 21.5
+    assert rows["fs1"]["diverged"] == 1 and 40.0 < rows["fs1"]["first_s"] < 50.0
+    assert rows["fa1+fa4+fs1+fs4+fs5"]["diverged"] == 1
