@@ -7,6 +7,11 @@ every plug-in (and cached on disk); each plug-in's step is compiled once per pro
 on disk too when numba can cache its file). With ``NUMBA_DISABLE_JIT=1`` the kernel itself is
 plain Python and calls the step's Python source. A plain-Python step (``jit=False``) is not
 compiled: :class:`~firmware_sim.sim.simulation.Simulation` flies it one tick at a time.
+
+The cfunc is handed to the kernel wrapped in a :class:`CompiledStep`, whose numba type is built
+once: numba types a bare cfunc argument anew on every call (a ``FunctionType`` built from its
+signature, tens of microseconds), which the real-time vehicle, calling the kernel every tick,
+paid twice per tick.
 """
 
 from __future__ import annotations
@@ -16,7 +21,9 @@ from collections.abc import Callable
 from typing import Any
 
 from numba import cfunc, config
+from numba.core import types
 from numba.core.errors import NumbaError, NumbaWarning
+from numba.extending import typeof_impl
 
 from firmware_sim.fcs.plugin import (
     CONTROLLER_SIGNATURE,
@@ -29,8 +36,33 @@ from firmware_sim.fcs.plugin import (
 _compiled: dict[tuple[Callable[..., None], bool], Any] = {}
 
 
+class CompiledStep(types.WrapperAddressProtocol):
+    """A plug-in step's cfunc as the kernel takes it: numba's wrapper-address protocol (the
+    kernel calls the cfunc's machine code through its address) with the numba type made once.
+    Calling it from Python calls the cfunc."""
+
+    def __init__(self, fn: Any) -> None:
+        self.cfunc = fn  # kept alive: the kernel holds only its address
+        self.numba_type = types.FunctionType(fn._sig)
+
+    def __wrapper_address__(self) -> int:
+        return self.cfunc.address
+
+    def signature(self) -> Any:
+        return self.cfunc._sig
+
+    def __call__(self, *args: Any) -> Any:
+        return self.cfunc(*args)
+
+
+@typeof_impl.register(CompiledStep)
+def _typeof_compiled_step(val: CompiledStep, c: Any) -> Any:
+    return val.numba_type
+
+
 def compiled_step(plugin: ControllerPlugin | ObserverPlugin) -> Any:
-    """The plug-in's step as a ``cfunc`` of its kind's signature (built once per process).
+    """The plug-in's step as a ``cfunc`` of its kind's signature (built once per process),
+    wrapped in a :class:`CompiledStep`.
 
     Raises:
         PluginError: the step does not compile for the signature (the message quotes numba's
@@ -60,8 +92,8 @@ def compiled_step(plugin: ControllerPlugin | ObserverPlugin) -> Any:
             f"step does not compile as a numba {kind} step ({_numba_reason(e)}); check its "
             "signature (docs/plugins.md) or declare jit=False for plain Python",
         ) from e
-    _compiled[key] = fn
-    return fn
+    _compiled[key] = step = CompiledStep(fn)
+    return step
 
 
 def _numba_reason(e: Exception) -> str:
