@@ -448,12 +448,17 @@ def test_offboard_needs_a_stream_and_falls_back_to_hold(flying):
         sp(0.5, -0.5, -1.0)
         cl.recv(0.05)
     assert cl.set_mode(6) == 0
-    end = time.monotonic() + 2.5
-    while time.monotonic() < end:
+    # stream on until a position report within 0.2 m of the setpoint arrives (bounded: the
+    # reports queue behind the vehicle's other telemetry on a slow machine, so a fixed wait
+    # would read a stale one)
+    reached, end = None, time.monotonic() + 10.0
+    while reached is None and time.monotonic() < end:
         sp(0.5, -0.5, -1.0)
-        cl.recv(0.05)
-    lp = cl.wait("LOCAL_POSITION_NED")
-    assert abs(lp.x - 0.5) < 0.2 and abs(lp.y + 0.5) < 0.2 and abs(lp.z + 1.0) < 0.2
+        m = cl.recv(0.05)
+        if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+            if abs(m.x - 0.5) < 0.2 and abs(m.y + 0.5) < 0.2 and abs(m.z + 1.0) < 0.2:
+                reached = m
+    assert reached is not None, "offboard setpoint (0.5, -0.5, -1) m not reached in 10 s"
     # the stream stops: COM_OF_LOSS_T (1 s of wall time) later the vehicle holds
     cl.wait("HEARTBEAT", lambda m: m.custom_mode == custom_mode("AUTO.LOITER"), 4)
     assert any("offboard lost" in t for t in cl.texts)
