@@ -2,16 +2,19 @@
 built-in controller, and digests of the whole logged arrays, pinned bit for bit.
 
 ``tests/data/golden_paper_runs.json`` was recorded from the code before the house was
-renovated, on a machine whose OpenBLAS ran its SkylakeX kernels. The setup's linear algebra
-goes through OpenBLAS, which picks its kernels by CPU, and kernels that sum in another order
-move the last bits (about 1e-13 relative here). So every record names the OpenBLAS
-architecture it holds; ``golden_paper_runs.<arch>.json`` hold the other architectures',
-recorded from code that reproduces the SkylakeX record bit for bit under
-``OPENBLAS_CORETYPE=SkylakeX`` on the same machine (docs/architecture.md, "Determinism"). A
-machine with none of the recorded architectures compares the run figures to 1e-9 and skips the
-digests, saying why. A change that moves a number, however little, fails here: if the change
-is meant to move it, record the files again (``python tests/test_golden.py --record``, once per
-architecture) and say why in the commit.
+renovated, on a machine whose OpenBLAS ran its SkylakeX kernels. Two libraries pick their
+kernels by CPU and move the last bits with them: OpenBLAS (the setup's linear algebra; kernels
+that sum in another order move the flown numbers by about 1e-13 relative) and numpy's SIMD
+dispatch (run with its ``X86_V3`` loops disabled, the same code logs other last bits; and the
+logs of ``golden_paper_runs.Haswell.json`` are not those of an ``X86_V3`` machine with the same
+OpenBLAS kernels, whose run figures and metrics match it bit for bit). So every record names
+the OpenBLAS architecture it holds and, since the second was found, numpy's SIMD level (a
+record without it is matched by its OpenBLAS architecture alone); ``golden_paper_runs.<arch>[.<simd>].json`` hold the others',
+recorded from code that reproduces an earlier record bit for bit on its machine
+(docs/architecture.md, "Determinism"). A machine with no matching record compares the run
+figures to 1e-9 and skips the digests, saying why. A change that moves a number, however
+little, fails here: if the change is meant to move it, record the files again (``python
+tests/test_golden.py --record``, once per kind of machine) and say why in the commit.
 """
 
 from __future__ import annotations
@@ -49,19 +52,42 @@ def blas_architecture() -> str:
     return archs.pop()
 
 
+def numpy_simd() -> str:
+    """The highest SIMD level numpy dispatches to on this CPU, e.g. ``X86_V3`` (AVX2), or its
+    baseline's last when it dispatches to none."""
+    from numpy._core._multiarray_umath import (  # numpy's own record of its dispatch
+        __cpu_baseline__,
+        __cpu_dispatch__,
+        __cpu_features__,
+    )
+
+    found = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+    return (found or list(__cpu_baseline__) or ["none"])[-1]
+
+
+def machine_key(doc: dict) -> str:
+    """A record's kind of machine: ``<OpenBLAS architecture>[.<numpy SIMD level>]``."""
+    simd = doc.get("numpy_simd")
+    return doc["blas_architecture"] + (f".{simd}" if simd else "")
+
+
 def golden_records() -> dict[str, dict]:
-    """Every recorded architecture's golden values, by architecture."""
+    """Every recorded kind of machine's golden values, by :func:`machine_key`."""
     out = {}
     for path in [FIRST, *sorted(DATA.glob("golden_paper_runs.*.json"))]:
         doc = json.loads(path.read_text())
-        out[doc["blas_architecture"]] = doc
+        out[machine_key(doc)] = doc
     return out
 
 
 ARCH = blas_architecture()
+SIMD = numpy_simd()
 RECORDS = golden_records()
-GOLDEN = RECORDS.get(ARCH, RECORDS[json.loads(FIRST.read_text())["blas_architecture"]])
-EXACT = ARCH in RECORDS
+#: this machine's record: the one of its OpenBLAS architecture and numpy SIMD level, else one
+#: recorded before the SIMD level was (its architecture alone)
+KEY = next((k for k in (f"{ARCH}.{SIMD}", ARCH) if k in RECORDS), None)
+GOLDEN = RECORDS[KEY] if KEY else RECORDS[machine_key(json.loads(FIRST.read_text()))]
+EXACT = KEY is not None
 
 
 def _run_json(scenario: int, controller: str, seed: int) -> tuple[int, dict]:
@@ -93,7 +119,7 @@ def _arrays_digest(want: dict) -> tuple[str, str]:
 
 def test_the_records_agree_on_what_they_pin():
     """Every architecture's record pins the same runs, outcomes and figures to within RTOL."""
-    first = RECORDS[json.loads(FIRST.read_text())["blas_architecture"]]
+    first = RECORDS[machine_key(json.loads(FIRST.read_text()))]
     for arch, doc in RECORDS.items():
         assert [(r["paper_scenario"], r["controller"], r["seed"]) for r in doc["runs"]] == [
             (r["paper_scenario"], r["controller"], r["seed"]) for r in first["runs"]
@@ -129,8 +155,9 @@ def test_run_json_is_unchanged(want):
 def test_logged_arrays_are_unchanged(want):
     if not EXACT:
         pytest.skip(
-            f"no golden digests for OpenBLAS architecture {ARCH!r} (recorded: "
-            f"{', '.join(RECORDS)}); record them with `python tests/test_golden.py --record`"
+            f"no golden digests for OpenBLAS architecture {ARCH!r} with numpy SIMD level "
+            f"{SIMD!r} (recorded: {', '.join(RECORDS)}); record them with `python "
+            "tests/test_golden.py --record`"
         )
     assert _arrays_digest(want) == (want["log_sha256"], want["metrics_sha256"])
 
@@ -150,7 +177,7 @@ def record(path: Path) -> None:
         log, metrics = _arrays_digest(want)
         keep = {k: want[k] for k in ("paper_scenario", "controller", "seeds")}
         arrays.append(keep | {"log_sha256": log, "metrics_sha256": metrics})
-    doc = {"blas_architecture": ARCH, "runs": runs, "arrays": arrays}
+    doc = {"blas_architecture": ARCH, "numpy_simd": SIMD, "runs": runs, "arrays": arrays}
     path.write_text(json.dumps(doc, indent=1) + "\n")
 
 
@@ -163,7 +190,6 @@ if __name__ == "__main__":
     args = parser.parse_args()
     if not args.record:
         parser.error("nothing to do: pass --record")
-    first_arch = json.loads(FIRST.read_text())["blas_architecture"]
-    target = FIRST if ARCH == first_arch else DATA / f"golden_paper_runs.{ARCH}.json"
+    target = DATA / f"golden_paper_runs.{ARCH}.{SIMD}.json"
     record(target)
     print(f"wrote {target} (OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', 'unset')})")
