@@ -130,6 +130,8 @@ class MavNode:
         self.rejections: dict[str, int] = {}
         self._reject_logged: dict[str, tuple[float, int]] = {}  # reason -> (wall, total logged)
         self._reject_reported = (-math.inf, 0)  # (wall, announced total) of the last STATUSTEXT
+        self._reject_seq = 0  # reject() calls so far
+        self._reject_seen: tuple[int, int] = (-1, -1)  # (datagrams, _reject_seq) last counted
         #: outgoing messages left out because a field did not fit its type, by message name
         self.encode_errors: dict[str, int] = {}
         # the handlers: each holds this node (and its vehicle) and serves one concern
@@ -442,6 +444,7 @@ class MavNode:
         the number since the previous record); a STATUSTEXT summary follows from emit()."""
         n = self.rejections.get(reason, 0) + 1
         self.rejections[reason] = n
+        self._reject_seq += 1
         now = time.monotonic()
         last = self._reject_logged.get(reason)
         if last is None or now - last[0] >= REJECT_LOG_PERIOD_S:
@@ -476,6 +479,13 @@ class MavNode:
         last_wall, last_total = self._reject_reported
         if now - last_wall < REJECT_REPORT_PERIOD_S:
             return
+        # the counts move only as datagrams are handled (a frame refused, a handler's reject()):
+        # with none read or refused since a count that left no backlog, nothing new can be
+        # reported (this runs every tick)
+        seen = (self.receiver.stats["datagrams"], self._reject_seq)
+        if seen == self._reject_seen:
+            return
+        self._reject_seen = seen if self.receiver.backlog == 0 else (-1, -1)
         counts = self.rejection_counts()
         loud = {k: v for k, v in counts.items() if k not in _QUIET_REJECTS}
         total = sum(loud.values())
