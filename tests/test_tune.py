@@ -373,3 +373,25 @@ def test_s3_fault_groups_benchmark_shows_which_faults_bring_the_pid_down():
     assert rows["fs4+fs5"]["diverged"] == 1 and 20.0 < rows["fs4+fs5"]["first_s"] < 21.5
     assert rows["fs1"]["diverged"] == 1 and 40.0 < rows["fs1"]["first_s"] < 50.0
     assert rows["fa1+fa4+fs1+fs4+fs5"]["diverged"] == 1
+
+
+@pytest.mark.slow
+def test_s1_floor_benchmark_shows_the_wind_sets_the_position_rmse():
+    """docs/tune.md's `python benchmarks/s1_floor.py` (one held-out seed, absmc.toml's gains):
+    without the wind x and y RMSE fall several times; the mean wind (along +x) is most of x's
+    and none of y's; the uncertainty moves both less than the wind does."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "s1_floor.py"
+    gains = Path(__file__).resolve().parents[1] / "scenarios/tune/results/absmc/gains.toml"
+    out = subprocess.run(
+        [sys.executable, str(script), "--gains", str(gains), "--seeds", "10", "--json"],
+        capture_output=True, text=True, timeout=300, check=True,
+    )  # fmt: skip
+    rows = {r["variant"]: r for r in json.loads(out.stdout)["rows"]}
+    paper, no_mean = rows["as the paper"], rows["turbulence only (no mean wind)"]
+    no_wind, no_unc = rows["no wind"], rows["no uncertainty"]
+    assert all(r["diverged"] == 0 for r in rows.values())
+    assert no_wind["x_mean"] < paper["x_mean"] / 3 and no_wind["y_mean"] < paper["y_mean"] / 3
+    assert no_mean["x_mean"] < 0.6 * paper["x_mean"]
+    assert no_mean["y_mean"] == pytest.approx(paper["y_mean"], rel=0.01)
+    for axis in ("x_mean", "y_mean"):
+        assert paper[axis] - no_unc[axis] < paper[axis] - no_wind[axis]
