@@ -268,7 +268,10 @@ def test_shipped_tune_files_are_valid_with_the_same_budget(path):
         first = load_tune(SHIPPED[0].parent / f"{COMPARED[0]}.toml")
         for key in ("generations", "population", "train_seeds", "held_out_seeds", "objective"):
             assert getattr(spec, key) == getattr(first, key), key
-    assert sorted(s.paper_n for s in spec.scenarios) == [1, 2, 3]
+    if path.stem == "absmc-s1-position":  # tunes on scenario 1 alone (docs/tune.md says why)
+        assert [s.paper_n for s in spec.scenarios] == [1]
+    else:
+        assert sorted(s.paper_n for s in spec.scenarios) == [1, 2, 3]
 
 
 def test_gains_file_in_a_campaign_entry(tmp_path):
@@ -310,9 +313,11 @@ def test_shipped_results_load_as_the_summary_says(folder):
     sc.controller = gains
     held = summary["held_out_seeds"]
     res = Simulation(sc, seeds=held, log_every=0).run()
-    after = summary["evaluation"]["scenarios"]["s1"]["after"]["held_out"]["rmse_mean"]
+    after = summary["evaluation"]["scenarios"]["s1"]["after"]["held_out"]
+    assert res.diverged_at_s == after["diverged_at_s"]
+    flown = [i for i, t in enumerate(res.diverged_at_s) if t is None]  # the mean is theirs
     for q in ("phi", "x", "y"):
-        assert float(np.mean([res.rmse(i)[q] for i in range(len(held))])) == after[q]
+        assert float(np.mean([res.rmse(i)[q] for i in flown])) == after["rmse_mean"][q]
 
 
 def test_json_summary_and_progress_with_eta(tmp_path, capsys):
@@ -395,3 +400,19 @@ def test_s1_floor_benchmark_shows_the_wind_sets_the_position_rmse():
     assert no_mean["y_mean"] == pytest.approx(paper["y_mean"], rel=0.01)
     for axis in ("x_mean", "y_mean"):
         assert paper[axis] - no_unc[axis] < paper[axis] - no_wind[axis]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["s2_actuator.toml", "s3_actuator_sensor.toml"])
+def test_scenario_1_position_gains_diverge_in_the_fault_scenarios(scenario, capsys):
+    """docs/tune.md, "Table 3 cell by cell": the gains tuned on scenario 1 alone
+    (absmc-s1-position) fly it at a fortieth of the paper's x RMSE but bring the vehicle down in
+    scenarios 2 and 3, `quadftc run ... --gains ... --seed 10` as the page shows (exit 1)."""
+    gains = ROOT / "scenarios/tune/results/absmc-s1-position/gains.toml"
+    path = str(ROOT / "scenarios/paper" / scenario)
+    args = ["run", path, "--gains", str(gains), "--seed", "10", "--json"]
+    assert main(args) == 1
+    assert json.loads(capsys.readouterr().out)["diverged"] is True
+    assert main(["run", str(ROOT / "scenarios/paper/s1_wind.toml"), "--gains", str(gains),
+                 "--seed", "11", "--json"]) == 0  # fmt: skip
+    assert json.loads(capsys.readouterr().out)["rmse"]["x"] < 1.22e-3 / 10
