@@ -724,8 +724,9 @@ def test_legacy_float_mission_items_convert_in_every_frame():
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_TIMERSLACK is Linux's")
 def test_loop_thread_timer_slack_is_cut():
-    """The pacing's short spin relies on the loop thread's timer slack being cut from the
-    kernel's 50 us to TIMER_SLACK_NS; the kernel, asked for the thread's slack, says so."""
+    """The pacing's sleep to the deadline ends on time only with the loop thread's timer slack
+    cut from the kernel's 50 us to TIMER_SLACK_NS; the kernel, asked for the thread's slack,
+    says so."""
     prctl = ctypes.CDLL(None, use_errno=True).prctl
     seen: dict[str, Any] = {}
 

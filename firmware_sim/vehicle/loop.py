@@ -3,7 +3,8 @@
 One pass: the node polls its non-blocking links, the vehicle steps one tick, the node sends the
 telemetry due. Tick n is due at ``t0 + n dt / speed``: the loop sleeps until
 :data:`SPIN_MARGIN_S` before it (on Linux with the thread's timer slack cut to
-:data:`TIMER_SLACK_NS`, so the sleep ends on time), then spins; when late it runs the next ticks
+:data:`TIMER_SLACK_NS`, so the sleep ends within microseconds of its time), then spins to the
+deadline if it is not past; when late it runs the next ticks
 back to back (catching up in simulation time) and counts an overrun for every tick whose work
 ended after the next deadline. Deadlines are never re-based, so it never drifts
 (docs/vehicle.md, "The loop").
@@ -25,10 +26,11 @@ from firmware_sim.vehicle.logs import FLUSH_PERIOD_S, VehicleLogs
 from firmware_sim.vehicle.loopstats import LoopStats
 from link.dialect import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING
 
-#: the loop sleeps until this long before a deadline, then spins [s]: the spin is CPU spent
-#: waiting, so the margin is just above what a sleep overshoots on a quiet machine with the
-#: slack below (docs/vehicle.md, "The loop")
-SPIN_MARGIN_S = 1.0e-4
+#: the loop sleeps until this long before a deadline, then spins [s]. 0: it sleeps to the
+#: deadline itself, and a tick starts as late as the sleep overshoots (tens of microseconds with
+#: the slack below, against the 1 ms a tick may be late): a spin of 0.1 ms cut that lateness to
+#: a few microseconds for 5-9 % of a core spent waiting (docs/vehicle.md, "The loop")
+SPIN_MARGIN_S = 0.0
 #: the loop thread's timer slack on Linux [ns] (the kernel's default, 50 us, lets a sleep end
 #: up to that much late, which a larger spin would have to absorb)
 TIMER_SLACK_NS = 1000
