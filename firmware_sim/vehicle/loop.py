@@ -4,10 +4,9 @@ One pass: the node polls its non-blocking links, the vehicle steps one tick, the
 telemetry due. Tick n is due at ``t0 + n dt / speed``: the loop sleeps until
 :data:`SPIN_MARGIN_S` before it (on Linux with the thread's timer slack cut to
 :data:`TIMER_SLACK_NS`, so the sleep ends within microseconds of its time), then spins to the
-deadline if it is not past; when late it runs the next ticks
-back to back (catching up in simulation time) and counts an overrun for every tick whose work
-ended after the next deadline. Deadlines are never re-based, so it never drifts
-(docs/vehicle.md, "The loop").
+deadline if it is not past; when late it runs the next ticks back to back (catching up in
+simulation time) and counts an overrun for every tick whose work ended after the next deadline.
+Deadlines are never re-based, so it never drifts (docs/vehicle.md, "The loop").
 """
 
 from __future__ import annotations
