@@ -103,8 +103,40 @@ def test_any_bytes(target, data):
     assert target.run(fz.Case(data, "hypothesis")) == []
 
 
-def test_short_coverage_guided_run(target):
-    rep = fz.fuzz(max_execs=1500, seed=0, target=target)
+def test_the_c_tracer_records_the_lines_the_python_tracer_does(tmp_path):
+    """coverage.py's C tracer (the fuzzer's, installed with the test extra) is set up, and its
+    packed arcs unpack to the lines the ``settrace`` tracer records for the same calls."""
+    src = tmp_path / "probe_mod.py"
+    src.write_text(
+        "def f(x):\n    if x > 1:\n        y = 2\n    else:\n        y = 3\n"
+        "    for _ in range(2):\n        y += 1\n    return y\n"
+    )
+    spec = importlib.util.spec_from_file_location("probe_mod", src)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    files = {str(src)}
+    c_tracer = fz.arc_tracer(files)
+    assert isinstance(c_tracer, fz.CArcTracer)
+    lines = {}
+    for tracer in (c_tracer, fz.ArcTracer(files)):
+        tracer.reset()
+        tracer.start()
+        mod.f(5)
+        tracer.stop()
+        assert tracer.new > 0
+        lines[type(tracer).__name__] = tracer.lines[str(src)]
+    assert lines["CArcTracer"] == lines["ArcTracer"] == {2, 3, 6, 7, 8}
+    c_tracer.reset()
+    c_tracer.start()
+    mod.f(5)  # the same path again: nothing new
+    c_tracer.stop()
+    assert c_tracer.new == 0
+
+
+def test_short_coverage_guided_run():
+    """From a fresh vehicle (not the module's, whose state depends on which of this module's
+    tests pytest-xdist ran before on the same worker), so the run is the same every time."""
+    rep = fz.fuzz(max_execs=1500, seed=0)
     d = rep.as_dict()
     assert d["crashes"] == 0, d["crash_examples"]
     assert d["executions"] == 1500
