@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 import tomllib
 from pathlib import Path
 
@@ -184,6 +185,29 @@ def test_same_seed_same_result_and_resume_equals_uninterrupted(tmp_path):
     assert other["history"] != a["history"]  # the seed matters
 
 
+def test_ctrl_c_inside_cma_is_not_swallowed(tmp_path, monkeypatch):
+    """``cma`` has bare ``except:`` clauses: a Ctrl-C arriving while it runs would be swallowed
+    there and the run would go on. Here ``tell`` is wrapped in such a clause and the SIGINT sent
+    from inside it: the run still stops, before that generation is saved."""
+    spec = load_tune(_write(tmp_path, SMALL))
+    out = tmp_path / "o"
+    state = start(spec, out, resume=False)
+    tell = type(state.es).tell
+
+    def swallowing_tell(self, *args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.2)  # the handler runs here, as it would inside cma
+        except:  # noqa: E722 (what cma does)
+            pass
+        return tell(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(state.es), "tell", swallowing_tell)
+    with pytest.raises(KeyboardInterrupt):
+        run_generations(spec, state, out)
+    assert start(spec, out, resume=True).generation == 0  # stopped before it was saved
+
+
 def test_resume_refuses_another_tune_file(tmp_path):
     spec = load_tune(_write(tmp_path, SMALL))
     start(spec, tmp_path / "o", resume=False)
@@ -340,12 +364,16 @@ def test_ctrl_c_then_resume_from_the_command_line(tmp_path):
     cmd = [sys.executable, "-m", "ground_station.cli", "tune", str(path), "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    seen, sent = [], False
     try:
         for line in proc.stderr:
-            if line.startswith("generation 1/3"):
+            seen.append(line)
+            if "generation 1/3" in line:
                 proc.send_signal(signal.SIGINT)
+                sent = True
                 break
         rest = proc.stderr.read()
+        assert sent, "".join(seen)
         assert proc.wait(timeout=300) == 130, rest
     finally:
         proc.kill()

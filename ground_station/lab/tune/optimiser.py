@@ -5,11 +5,14 @@ generation, so an interrupted run resumes from there and ends as an uninterrupte
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import pickle
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -88,7 +91,27 @@ def _new_es(spec: TuneSpec) -> Any:
         "verbose": -9,
         "CMA_diagonal": False,
     }
-    return cma.CMAEvolutionStrategy(spec.x0(), spec.sigma0, opts)
+    with _ctrl_c_after():
+        return cma.CMAEvolutionStrategy(spec.x0(), spec.sigma0, opts)
+
+
+@contextlib.contextmanager
+def _ctrl_c_after() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) until the block ends, then raise it as KeyboardInterrupt. For the
+    calls into ``cma``, whose bare ``except:`` clauses would swallow a KeyboardInterrupt raised
+    inside them and let the run go on. (Only the main thread can set a handler; elsewhere,
+    as in a test's thread, the block runs as it is.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, _frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
+    if held:
+        raise KeyboardInterrupt
 
 
 def fly_generation(
@@ -147,19 +170,22 @@ def run_generations(
     walls: list[float] = []
     while state.generation < spec.generations:
         t0 = time.perf_counter()
-        X = es.ask()
+        with _ctrl_c_after():
+            X = es.ask()
         candidates = [spec.values(x) for x in X]
         flights, _sim_wall = fly_generation(spec, candidates, spec.train_seeds)
         scores = [
             score(spec, {sid: f[c] for sid, f in flights.items()}, state.norms)
             for c in range(len(candidates))
         ]
-        es.tell(X, scores)
+        with _ctrl_c_after():
+            es.tell(X, scores)
+            favourite = es.result.xfavorite
         best = int(np.argmin(scores))
         if scores[best] < state.best_score:
             state.best_score = float(scores[best])
             state.best_values = dict(candidates[best])
-        mean_values = spec.values(es.result.xfavorite)
+        mean_values = spec.values(favourite)
         diverged = sum(
             f.diverged_at_s is not None for fl in flights.values() for row in fl for f in row
         )
