@@ -435,7 +435,10 @@ def _serving_web_viewer(tmp_path: Path):
         yield url, port, p
     finally:
         p.send_signal(signal.SIGINT)  # what Ctrl-C sends: it stops Rerun's server too
-        p.wait(20)
+        try:  # a first run in a fresh clone may be compiling the kernel: SIGINT waits for it
+            p.wait(180)
+        finally:
+            p.kill()
 
 
 def _listening(port: int) -> set[str]:

@@ -40,6 +40,9 @@ PATH_POINTS = 2000
 #: ``--rerun-web``: the web viewer's address, and how long its server may take to start [s]
 LOOPBACK = "127.0.0.1"
 SERVER_START_S = 30.0
+#: closing: how long the last flush to the sinks may take [s] (Rerun's default waits forever
+#: on a server that stopped reading; a file sink flushes in milliseconds)
+FLUSH_TIMEOUT_S = 30.0
 
 
 def rerun() -> Any:
@@ -370,6 +373,6 @@ class RerunView:
     def close(self) -> None:
         """Flush and close the sinks (the ``.rrd`` gets its footer)."""
         self.flush_live()
-        self.rec.flush()
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         self.rec.disconnect()
         self._stop_server()
