@@ -7,6 +7,10 @@ installed with its dependencies from those indexes, as a user installs it (``fro
 nothing of the test environment is used), or with ``--no-deps``, the environment seeing the test
 environment's third-party packages through a path file, so that no dependency is downloaded and
 what is tested is what the wheel itself ships.
+
+Both install with ``--no-compile``: pip's byte-compiling of every installed module (scipy,
+numba, cvxpy and the rest) took half the install's time here, and Python compiles what it
+imports anyway.
 """
 
 from __future__ import annotations
@@ -56,13 +60,13 @@ def install_quadftc(
         cwd=root, env=env, timeout=900)  # fmt: skip
     (wheel,) = dist.glob("quadftc-*.whl")
     if from_registry:
-        run([python, "-m", "pip", "install", "-q", str(wheel), *also], cwd=root, env=env,
-            timeout=1800)  # fmt: skip
+        run([python, "-m", "pip", "install", "-q", "--no-compile", str(wheel), *also], cwd=root,
+            env=env, timeout=1800)  # fmt: skip
         return bin_dir, env
     purelib = run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
                   cwd=root, env=env).strip()  # fmt: skip
     # the third-party packages of the test environment, after the fresh one's own site-packages
     (Path(purelib) / "zz_test_dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
-    run([python, "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
-        cwd=root, env=env)  # fmt: skip
+    run([python, "-m", "pip", "install", "-q", "--no-compile", "--no-deps", "--no-index",
+         str(wheel)], cwd=root, env=env)  # fmt: skip
     return bin_dir, env
