@@ -20,10 +20,10 @@ Inputs come from three sources:
   (bit flips, interesting bytes, inserts, deletes, truncation, splicing), and payload mutations
   that re-compute the CRC so the mutated fields reach the handlers.
 
-Coverage feedback is built in (``--engine builtin``, the default): a ``sys.settrace`` tracer
-records line-to-line arcs in the node, the codec, the vehicle, the fault parser and the
-generated dialect module; an input that reaches an arc never seen before is kept in the corpus
-and mutated further. (Python 3.11 has no ``sys.monitoring``; ``coverage`` is not a dependency.)
+Coverage feedback is built in (``--engine builtin``, the default): coverage.py's C tracer (or,
+without it, a ``sys.settrace`` function) records line arcs in the node, the codec, the vehicle,
+the fault parser and the generated dialect module; an input that reaches an arc never seen
+before is kept in the corpus and mutated further.
 ``--engine atheris`` runs the same target under libFuzzer's engine instead, if ``atheris`` is
 installed (``pip install atheris``; optional, not a dependency of quadftc).
 
@@ -650,6 +650,107 @@ class ArcTracer:
         sys.settrace(None)
 
 
+class CArcTracer:
+    """:class:`ArcTracer`'s arcs recorded by coverage.py's C tracer (``coverage.tracer.CTracer``,
+    the one ``coverage run --branch`` uses; about ten times cheaper per traced line than a
+    Python ``settrace`` function). It records arcs as coverage.py packs them (two line numbers
+    in one integer, negative for a code object's entry and exit); :attr:`lines` unpacks them.
+    coverage.py documents no API for driving its tracer alone: :func:`arc_tracer` falls back
+    to :class:`ArcTracer` when this one cannot be set up."""
+
+    def __init__(self, files: set[str]) -> None:
+        from coverage.tracer import CFileDisposition, CTracer
+
+        def disposition(filename: str) -> Any:
+            d = CFileDisposition()
+            d.original_filename = d.canonical_filename = filename
+            d.trace = filename in files
+            d.source_filename = filename if d.trace else None
+            d.reason, d.file_tracer, d.has_dynamic_filename = "", None, False
+            return d
+
+        self.files = files
+        self.data: dict[str, set[int]] = {}
+        tracer = CTracer()
+        tracer.data = self.data
+        tracer.lock_data = tracer.unlock_data = lambda: None
+        tracer.trace_arcs = True
+        tracer.should_trace = lambda filename, _frame: disposition(filename)
+        tracer.should_trace_cache = {}
+        tracer.warn = lambda msg, slug=None: print(f"coverage: {msg}", file=sys.stderr)
+        for name in ("concur_id_func", "check_include", "should_start_context", "switch_context"):
+            setattr(tracer, name, None)
+        tracer.file_tracers = {}
+        tracer.disable_plugin = None
+        self._tracer = tracer
+        self._seen = 0
+
+    def _count(self) -> int:
+        return sum(len(arcs) for arcs in self.data.values())
+
+    def reset(self) -> None:
+        """Zero the count of new arcs (:attr:`new`)."""
+        self._seen = self._count()
+
+    @property
+    def new(self) -> int:
+        """Arcs first seen since :meth:`reset`."""
+        return self._count() - self._seen
+
+    @property
+    def arcs(self) -> set[tuple[str, int]]:
+        """Every arc seen (file, packed arc)."""
+        return {(f, a) for f, arcs in self.data.items() for a in arcs}
+
+    @property
+    def lines(self) -> dict[str, set[int]]:
+        """Lines reached per traced file (both ends of every arc, entries and exits left out)."""
+        out: dict[str, set[int]] = {f: set() for f in self.files}
+        for f, arcs in self.data.items():
+            for arc in arcs:
+                out[f].update(line for line in _unpack(arc) if line > 0)
+        return out
+
+    def start(self) -> None:
+        self._tracer.start()
+
+    def stop(self) -> None:
+        self._tracer.stop()
+
+
+def _unpack(arc: int | tuple[int, int]) -> tuple[int, int]:
+    """An arc as coverage.py's C tracer records it: a pair of line numbers (before 7.x) or both
+    packed in one integer, 28 bits each, bits 56 and 57 their signs (tracer.c's
+    ``CTracer_record_pair``)."""
+    if isinstance(arc, tuple):
+        return arc
+    first, second = arc & 0xFFFFFFF, (arc >> 28) & 0xFFFFFFF
+    return (-first if arc & (1 << 56) else first, -second if arc & (1 << 57) else second)
+
+
+def _probe() -> int:
+    return 1
+
+
+def arc_tracer(files: set[str]) -> ArcTracer | CArcTracer:
+    """coverage.py's C tracer if it is installed and can be set up, else the Python one."""
+    try:
+        tracer = CArcTracer(files)
+        probe = CArcTracer({__file__})
+        probe.start()
+        _probe()
+        probe.stop()
+        if not probe.data:
+            raise RuntimeError("the C tracer recorded nothing")
+        return tracer
+    except Exception as e:  # not installed, or its internals moved
+        print(
+            f"fuzz: coverage.py's C tracer unavailable ({e!r}); the Python tracer is slower",
+            file=sys.stderr,
+        )
+        return ArcTracer(files)
+
+
 def executable_lines(path: Path, cls: str | None = None) -> set[int]:
     """Line numbers that hold code of functions and methods in ``path`` (from the compiled code
     objects; the module's and the classes' own bodies run at import, before any input, so no
@@ -1002,7 +1103,7 @@ def fuzz(
     own = target is None
     tg = target or Target()
     gen = Gen(rng, [s.name for s in tg.veh.params.specs])
-    tracer = ArcTracer(TRACED) if coverage else None
+    tracer = arc_tracer(TRACED) if coverage else None
     rep = Report()
     corpus: list[bytes] = []
     t0 = time.perf_counter()
