@@ -135,7 +135,8 @@ def test_the_c_tracer_records_the_lines_the_python_tracer_does(tmp_path):
 
 def test_short_coverage_guided_run():
     """From a fresh vehicle (not the module's, whose state depends on which of this module's
-    tests pytest-xdist ran before on the same worker), so the run is the same every time."""
+    tests pytest-xdist ran before on the same worker). The run itself still varies a little:
+    the vehicle's timeouts (offboard, commands, uploads) run on the wall clock."""
     rep = fz.fuzz(max_execs=1500, seed=0)
     d = rep.as_dict()
     assert d["crashes"] == 0, d["crash_examples"]
