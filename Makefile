@@ -27,8 +27,11 @@ demo: $(BASE)
 	$(BIN)/quadftc demo
 
 ## test: install with the test extra, then run the whole suite (slow end-to-end tests included) on
-## both cores (pytest-xdist)
+## both cores (pytest-xdist). Our sources are byte-compiled first: where Python runs with
+## PYTHONDONTWRITEBYTECODE (as on many CI runners) each of the suite's command-line and vehicle
+## processes would compile them again
 test: $(DEV)
+	$(BIN)/python -m compileall -q firmware_sim ground_station link
 	$(BIN)/python -m pytest -n 2
 
 lint: $(DEV)

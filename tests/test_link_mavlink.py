@@ -147,6 +147,28 @@ def test_two_processes_generating_at_once(tmp_path):
     assert [e.name for e in entries] == [dialect_hash()]  # no temporary leftovers
 
 
+def test_generated_module_is_byte_compiled_where_python_writes_no_bytecode(tmp_path):
+    """With PYTHONDONTWRITEBYTECODE (as on many CI runners) the import writes no .pyc: the
+    generation writes it, so later processes load the 1.9 MB module without compiling it; its
+    code names the final path (not the temporary folder it was generated in)."""
+    env = dict(
+        os.environ,
+        QUADFTC_CACHE_DIR=str(tmp_path / "cache"),
+        PYTHONPATH=str(REPO),
+        PYTHONDONTWRITEBYTECODE="1",
+    )
+    code = "import link.dialect as m; print(m.MODULE_PATH); print(m.dialect().__spec__.cached)"
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, timeout=60)
+    assert r.returncode == 0, r.stderr.decode()
+    py, pyc = r.stdout.decode().split()
+    assert Path(pyc).is_file() and Path(pyc).parent == Path(py).parent / "__pycache__"
+    data = Path(pyc).read_bytes()
+    assert py.encode() in data and b".tmp-" not in data
+    Path(pyc).unlink()  # a cache generated before this: compiled at the next import
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, timeout=60)
+    assert r.returncode == 0 and Path(pyc).is_file(), r.stderr.decode()
+
+
 def test_unwritable_cache_falls_back_to_temp(tmp_path):
     blocker = tmp_path / "not-a-dir"
     blocker.write_text("")

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import importlib.util
 import io
 import json
 import logging
 import os
+import py_compile
 import shutil
 import tempfile
 import time
@@ -104,6 +106,21 @@ def generate(out_dir: Path, xml_path: Path = XML_PATH) -> Path:
     return py
 
 
+def _byte_compile(py: Path, shown_as: Path | None = None) -> None:
+    """Write the generated module's bytecode next to it (``__pycache__``), if it is not there.
+    Done here, not left to the import, because the import writes none when Python runs with
+    ``PYTHONDONTWRITEBYTECODE`` (as CI runners often do): then every process would compile the
+    1.9 MB module again, about 0.45 s each. ``shown_as``: the path tracebacks name (the final
+    one, when compiling in the temporary folder). A cache that cannot be written is left as
+    it is: the import compiles it in memory."""
+    if Path(importlib.util.cache_from_source(str(py))).is_file():
+        return
+    try:
+        py_compile.compile(str(py), dfile=str(shown_as or py), doraise=True)
+    except (OSError, py_compile.PyCompileError) as e:
+        log.warning("MAVLink module %s not byte-compiled (%s)", py, e)
+
+
 def ensure_generated(xml_path: Path = XML_PATH) -> Path:
     """Path of the cached generated module, generating it (atomically) if needed.
 
@@ -121,6 +138,7 @@ def ensure_generated(xml_path: Path = XML_PATH) -> Path:
         final = root / "mavlink" / digest
         py = final / f"{MODULE_NAME}.py"
         if py.is_file():
+            _byte_compile(py)
             return py
         try:
             final.parent.mkdir(parents=True, exist_ok=True)
@@ -131,6 +149,7 @@ def ensure_generated(xml_path: Path = XML_PATH) -> Path:
             continue
         try:
             generate(tmp, xml_path)
+            _byte_compile(tmp / py.name, shown_as=py)
             manifest = {
                 "xml": str(xml_path),
                 "sha256": digest,
