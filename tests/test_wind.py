@@ -4,10 +4,12 @@ statistics of the generated turbulence, determinism, the wind -> d0 mapping and 
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 import scipy.linalg as sla
+import scipy.signal
 from scipy.signal import welch
 
 from firmware_sim.config.errors import ConfigError
@@ -21,6 +23,7 @@ from firmware_sim.model.turbulence import (
     forming_filter_tf,
     low_altitude_params,
     psd_factor,
+    tf2ss,
     von_karman_generator,
     von_karman_psd,
 )
@@ -566,3 +569,26 @@ def test_config_not_a_table() -> None:
     with pytest.raises(ConfigError) as e:
         parse_wind([1, 2], "scenario.toml")  # type: ignore[arg-type]
     assert e.value.key == "wind"
+
+
+@pytest.mark.parametrize("V", [0.5, 2.0, 12.0, 40.0])
+@pytest.mark.parametrize("altitude_m", [1.0, 30.0, 600.0])
+def test_tf2ss_is_scipys_to_the_bit(V, altitude_m):
+    """Our tf2ss (which spares every process scipy.signal's import) gives scipy.signal.tf2ss's
+    arrays exactly, for every forming filter, and for the edge cases its normalisation has."""
+    params = low_altitude_params(altitude_m, 8.0)
+    cases = [forming_filter_tf(name, V, params, 0.6) for name in OUTPUTS]
+    cases += [
+        ([0.0, 0.0, 3.0], [0.0, 2.0, 1.0, 5.0]),  # leading zeros in both
+        ([1e-15, 2.0, 1.0], [4.0, 1.0, 0.5]),  # a leading numerator coefficient under 1e-14
+        ([2.0], [3.0]),  # a gain
+    ]
+    for num, den in cases:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", scipy.signal.BadCoefficients)
+            theirs = scipy.signal.tf2ss(num, den)
+        ours = tf2ss(np.asarray(num), np.asarray(den))
+        for a, b in zip(ours, theirs, strict=True):
+            assert a.shape == b.shape and np.array_equal(a, b), (num, den)
+    with pytest.raises(ValueError, match="improper"):
+        tf2ss(np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0]))

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal as ssig
 
 FT = 0.3048  # metres per foot
 #: white-noise intensity giving unit one-sided PSD per rad/s: E[n(t) n(t+tau)] = pi delta(tau)
@@ -212,9 +211,39 @@ class ContinuousGenerator:
         return np.einsum("ij,jk,ik->i", self.C, self.stationary_covariance(), self.C)
 
 
+def tf2ss(
+    num: np.ndarray, den: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The controller canonical form (A, B, C, D) of a SISO transfer function ``num / den``
+    (coefficients, highest power first), computed as ``scipy.signal.tf2ss`` computes it, to the
+    bit (a test compares the two): the denominator's leading zeros trimmed, both divided by its
+    leading coefficient, the numerator's leading coefficients of at most 1e-14 dropped, then
+    padded to the denominator's length. Our own because importing ``scipy.signal`` for it
+    cost about 0.9 s of every process's start (the vehicle's, each command's)."""
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    num = np.atleast_1d(np.asarray(num, dtype=float))
+    if den.size == 0:
+        raise ValueError("the denominator must have a nonzero coefficient")
+    num, den = num / den[0], den / den[0]
+    lead = 0
+    while lead < num.size - 1 and abs(num[lead]) <= 1e-14:
+        lead += 1
+    num = num[lead:]
+    k = den.size
+    if num.size > k:
+        raise ValueError("improper transfer function: the numerator is longer than the denominator")
+    num = np.concatenate((np.zeros(k - num.size), num))
+    if k == 1:
+        return np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), num.reshape(1, 1)
+    A = np.vstack((-den[1:][np.newaxis, :], np.eye(k - 2, k - 1)))
+    B = np.eye(k - 1, 1)
+    C = num[np.newaxis, 1:] - np.outer(num[:1], den[1:])
+    return A, B, C, num[:1].reshape(1, 1)
+
+
 def _balanced_ss(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A strictly proper SISO (A, b (k,), c (k,)) realisation, balanced for conditioning."""
-    A, B, C, D = ssig.tf2ss(num, den)
+    A, B, C, D = tf2ss(num, den)
     if np.any(np.abs(D) > 0.0):
         raise AssertionError("forming filters are strictly proper")
     Ab, T = sla.matrix_balance(A, permute=False, separate=False)
