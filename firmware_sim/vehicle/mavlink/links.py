@@ -22,6 +22,47 @@ from link.udp import UdpEndpoint
 RETX_WINDOW_S = 10.0
 
 
+class StreamIntervals(dict[int, int]):
+    """A link's stream intervals, msgid -> ticks between sends (0 = off), counting its changes
+    (:attr:`version`), so the telemetry's per-tick schedule is rebuilt only after one."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.version = 0
+
+    def __setitem__(self, key: int, value: int) -> None:
+        super().__setitem__(key, value)
+        self.version += 1
+
+    def __delitem__(self, key: int) -> None:
+        super().__delitem__(key)
+        self.version += 1
+
+    def clear(self) -> None:
+        super().clear()
+        self.version += 1
+
+    def pop(self, *args: Any) -> Any:
+        self.version += 1
+        return super().pop(*args)
+
+    def popitem(self) -> tuple[int, int]:
+        self.version += 1
+        return super().popitem()
+
+    def setdefault(self, key: int, default: int = 0) -> int:
+        self.version += 1
+        return super().setdefault(key, default)
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        super().update(*args, **kwargs)
+        self.version += 1
+
+    def __ior__(self, other: Any) -> StreamIntervals:
+        self.update(other)
+        return self
+
+
 @dataclass
 class Link:
     """One link: its transport (:class:`link.udp.UdpTransport` for the GCS and API links,
@@ -32,7 +73,7 @@ class Link:
     name: str
     transport: Transport
     codec: Codec
-    intervals: dict[int, int] = field(default_factory=dict)  # msgid -> ticks (0 = off)
+    intervals: StreamIntervals = field(default_factory=StreamIntervals)  # msgid -> ticks
     last_cmd: dict[tuple[int, int], tuple[tuple, float, int]] = field(default_factory=dict)
     last_signing_stats: tuple[int, int, int] = (0, 0, 0)
     describe: tuple[str, str] = ("", "")
@@ -43,6 +84,9 @@ class Link:
     #: our own (QFTC_*) messages go on this link: its peer sent one of them or asked for one
     #: (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE); until then the link is pure common.xml
     qftc: bool = False
+    #: the streams due by interval, built from ``intervals`` (``Streams.due``): ((intervals'
+    #: version, qftc), [(ticks, [msgid, ...], [position in intervals, ...]), ...])
+    schedule: tuple[tuple[int, bool], list[tuple[int, list[int], list[int]]]] | None = None
 
     @property
     def ep(self) -> UdpEndpoint | None:

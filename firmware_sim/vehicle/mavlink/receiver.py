@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import select
 import time
 from typing import Any
 
@@ -98,6 +99,28 @@ class Receiver:
         self._report_wall = 0.0
         self._turn = 0  # which link the next poll serves first
         self._warn_wall = -math.inf
+        # one poll(2) call tells which UDP sockets have anything waiting (most ticks, none
+        # has): cheaper than a recvfrom that fails on each. Rebuilt when the links change.
+        self._poller: Any = None
+        self._polled_links: list[Link] = []
+        self._fd_of: dict[int, int] = {}
+
+    def _ready_fds(self) -> set[int] | None:
+        """The descriptors of the UDP links with a datagram (or an error) waiting, or None
+        where ``select.poll`` does not exist (then every link is read)."""
+        links = self.node.links
+        if links != self._polled_links:
+            self._polled_links = list(links)
+            self._fd_of = {}
+            self._poller = select.poll() if hasattr(select, "poll") else None
+            for lk in links:
+                if lk.ep is not None and not lk.closed and self._poller is not None:
+                    fd = lk.ep.fileno()
+                    self._fd_of[id(lk)] = fd
+                    self._poller.register(fd, select.POLLIN)
+        if self._poller is None:
+            return None
+        return {fd for fd, _ in self._poller.poll(0)}
 
     def poll(self) -> None:
         """Receive and handle what is waiting on every link (non-blocking), within bounds.
@@ -118,11 +141,14 @@ class Receiver:
         the sender of a ground station's message (the node's ``moves_partner``; signed, when signing
         is on); that sender's datagrams still waiting move with it, in order."""
         st = self.stats
+        ready = self._ready_fds()
         for lk in self.node.links:
             if lk.closed:
                 continue
             ep = lk.ep
             if ep is not None:
+                if ready is not None and self._fd_of.get(id(lk)) not in ready:
+                    continue
                 got: list[tuple[bytes, Any]] = ep.recv_all(MAX_RX_PER_POLL)
             else:
                 got = [(d, None) for d in lk.transport.recv_all(MAX_RX_PER_POLL)]

@@ -205,15 +205,14 @@ class Streams:
         status_id = MAVLINK_MSG_ID_QFTC_FAULT_STATUS
         for lk in self.node.links:
             out = list(texts)
-            for mid, every in lk.intervals.items():
-                if every and k % every == 0 and (lk.qftc or mid not in QFTC_IDS):
-                    m = cache.get(mid)
-                    if m is None:
-                        m = cache[mid] = self.build(mid)
-                    if isinstance(m, list):
-                        out.extend(m)
-                    elif m is not None:
-                        out.append(m)
+            for mid in self.due(lk, k):
+                m = cache.get(mid)
+                if m is None:
+                    m = cache[mid] = self.build(mid)
+                if isinstance(m, list):
+                    out.extend(m)
+                elif m is not None:
+                    out.append(m)
             every_status = lk.intervals.get(status_id, 0)
             if (
                 veh.fault_status_changed
@@ -226,6 +225,29 @@ class Streams:
             if out:
                 self.node.send(lk, out)
         veh.fault_status_changed = False
+
+    @staticmethod
+    def due(lk: Link, k: int) -> list[int]:
+        """The streams of ``lk`` due at tick ``k``, in the order of its intervals: each
+        distinct interval is tested once per tick (a link has a few dozen streams and a
+        handful of intervals), from a schedule rebuilt when the intervals or ``qftc`` change."""
+        key = (lk.intervals.version, lk.qftc)
+        sched = lk.schedule
+        if sched is None or sched[0] != key:
+            groups: dict[int, tuple[list[int], list[int]]] = {}
+            for pos, (mid, every) in enumerate(lk.intervals.items()):
+                if every and (lk.qftc or mid not in QFTC_IDS):
+                    mids, positions = groups.setdefault(every, ([], []))
+                    mids.append(mid)
+                    positions.append(pos)
+            sched = lk.schedule = (key, [(e, m, p) for e, (m, p) in groups.items()])
+        hits = [group for group in sched[1] if k % group[0] == 0]
+        if not hits:
+            return []
+        if len(hits) == 1:
+            return hits[0][1]
+        ordered = sorted((p, m) for g in hits for m, p in zip(g[1], g[2], strict=True))
+        return [mid for _, mid in ordered]
 
     def emit_paused(self) -> None:
         """While the vehicle holds at tick 0 (``--start-paused``): a HEARTBEAT a second and the
