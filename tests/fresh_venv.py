@@ -9,8 +9,8 @@ environment's third-party packages through a path file, so that no dependency is
 what is tested is what the wheel itself ships.
 
 Both install with ``--no-compile``: pip's byte-compiling of every installed module (scipy,
-numba, cvxpy and the rest) took half the install's time here, and Python compiles what it
-imports anyway.
+numba, cvxpy and the rest) took half the install's time here, and Python compiles (and caches)
+what it imports anyway; the commands run without ``PYTHONDONTWRITEBYTECODE``, so that it does.
 """
 
 from __future__ import annotations
@@ -40,7 +40,13 @@ def install_quadftc(
     """(the fresh environment's bin folder, the environment variables to run it with), built
     under ``root``. ``from_registry``: quadftc's dependencies, and the requirements ``also``,
     are installed from pip's configured indexes; else the test environment's are used."""
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    # PYTHONDONTWRITEBYTECODE (set on some CI runners) dropped, as a user's shell has it: each
+    # command in the fresh environment would otherwise compile every module it imports again
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONDONTWRITEBYTECODE")
+    }
     env["QUADFTC_CACHE_DIR"] = str(root / "cache")
     # build from a copy, so that setuptools' build/ folder is not left in the checkout
     src = root / "src"
