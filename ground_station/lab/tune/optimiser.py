@@ -100,8 +100,11 @@ def _ctrl_c_after() -> Iterator[None]:
     """Hold a Ctrl-C (SIGINT) until the block ends, then raise it as KeyboardInterrupt. For the
     calls into ``cma``, whose bare ``except:`` clauses would swallow a KeyboardInterrupt raised
     inside them and let the run go on. (Only the main thread can set a handler; elsewhere,
-    as in a test's thread, the block runs as it is.)"""
-    if threading.current_thread() is not threading.main_thread():
+    as in a test's thread, or where SIGINT is ignored, the block runs as it is.)"""
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # e.g. started with nohup ... &
+    ):
         yield
         return
     held: list[int] = []
