@@ -26,7 +26,7 @@ from urllib.parse import parse_qs
 
 from link.impair import ImpairedTransport, parse_impair
 from link.transport import Role, Transport
-from link.udp import Addr, UdpTransport
+from link.udp import GCS_RCVBUF_BYTES, Addr, UdpTransport
 from link.zenoh_link import ZenohTransport
 
 __all__ = ["open_transport", "parse_url"]
@@ -172,9 +172,11 @@ def open_transport(
     t: Transport
     if spec["kind"] == "udp":
         if role == "gcs" and spec["out"]:  # an ephemeral port, sending to the vehicle's
-            t = UdpTransport.open(("127.0.0.1", 0), spec["addr"], learn_partner=False)
+            t = UdpTransport.open(
+                ("127.0.0.1", 0), spec["addr"], learn_partner=False, rcvbuf=GCS_RCVBUF_BYTES
+            )
         elif role == "gcs":
-            t = UdpTransport.open(spec["addr"], None, learn_partner=True)
+            t = UdpTransport.open(spec["addr"], None, learn_partner=True, rcvbuf=GCS_RCVBUF_BYTES)
         else:
             local = bind or spec["bind"] or ("127.0.0.1", 0)
             t = UdpTransport.open(local, spec["addr"], learn_partner=True)

@@ -22,12 +22,17 @@ import socket
 import time
 from typing import Any
 
-__all__ = ["Addr", "UdpEndpoint", "UdpTransport", "free_port"]
+__all__ = ["GCS_RCVBUF_BYTES", "Addr", "UdpEndpoint", "UdpTransport", "free_port"]
 
 Addr = tuple[str, int]
 
 #: the largest UDP payload over IPv4
 MAX_DATAGRAM = 65507
+#: the receive buffer a ground station asks for [bytes]: Linux's default (208 KiB, about 270
+#: small datagrams) is a quarter second of a vehicle's streams at twice real time, so a receive
+#: thread held up that long on a loaded machine lost telemetry. The kernel caps the request at
+#: net.core.rmem_max (4 MiB on common distributions)
+GCS_RCVBUF_BYTES = 4 * 1024 * 1024
 
 
 def _host(h: str | None) -> str:
@@ -56,6 +61,8 @@ class UdpEndpoint:
         remote: (host, port) to send to until a partner is learned; None: no sends until then.
         learn_partner: if True, the source address of the latest received datagram becomes the
             remote.
+        rcvbuf: the socket receive buffer to ask for [bytes] (SO_RCVBUF; the kernel may grant
+            less); None: the system's default.
 
     ``stats``: ``sent``, ``received`` (datagrams), ``bytes_sent``, ``bytes_received``,
     ``send_errors`` (datagrams dropped by a failed send), ``no_remote`` (sends dropped because
@@ -67,12 +74,16 @@ class UdpEndpoint:
         bind: Addr = ("127.0.0.1", 0),
         remote: Addr | None = None,
         learn_partner: bool = True,
+        *,
+        rcvbuf: int | None = None,
     ) -> None:
         host, port = _host(bind[0]), int(bind[1])
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
         self._sock: socket.socket | None = socket.socket(family, socket.SOCK_DGRAM)
         try:
             self._sock.setblocking(False)
+            if rcvbuf is not None:
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(rcvbuf))
             self._sock.bind((host, port))
         except OSError as e:
             self._sock.close()
@@ -235,9 +246,12 @@ class UdpTransport:
         *,
         learn_partner: bool = True,
         alive_timeout_s: float = 3.0,
+        rcvbuf: int | None = None,
     ) -> UdpTransport:
-        """Bind a new :class:`UdpEndpoint` and wrap it."""
-        return cls(UdpEndpoint(bind, remote, learn_partner), alive_timeout_s=alive_timeout_s)
+        """Bind a new :class:`UdpEndpoint` (receive buffer ``rcvbuf`` bytes, None: the
+        system's) and wrap it."""
+        endpoint = UdpEndpoint(bind, remote, learn_partner, rcvbuf=rcvbuf)
+        return cls(endpoint, alive_timeout_s=alive_timeout_s)
 
     def send(self, data: bytes, *, reliable: bool = False) -> None:
         """Send one datagram (``reliable`` is only counted: UDP has no congestion control)."""

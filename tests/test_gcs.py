@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -22,10 +23,12 @@ from ground_station.client import (
     ParamNotFound,
     ParamRejected,
     Vehicle,
+    core,
     fault_spec,
 )
 from ground_station.demo import fault_requests, strip_faults
-from link.udp import free_port
+from link.codec import Codec
+from link.udp import UdpTransport, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEED = "10"
@@ -100,6 +103,30 @@ def test_a_vehicle_that_never_answers_times_out() -> None:
     t = time.monotonic()
     rc = gcs.main(["arm", "--url", f"udp://127.0.0.1:{port}", "--timeout", "1"])
     assert rc == gcs.EXIT_TIMEOUT and time.monotonic() - t < 2.5
+
+
+@pytest.mark.parametrize("batch", [2000, 50])
+def test_drain_returns_after_every_waiting_datagram_is_handled(monkeypatch, batch) -> None:
+    """A receiver running behind (a slow callback: 1 ms a message, as on a loaded machine)
+    still hands every datagram already at the socket to its hooks before ``drain`` returns,
+    also when one receive pass cannot take them all (``batch``)."""
+    monkeypatch.setattr(core, "RX_BATCH", batch)
+    t = UdpTransport.open(("127.0.0.1", 0))
+    v = Vehicle(t, "udp://127.0.0.1:0")
+    seen: list[int] = []
+    v.on("ATTITUDE", lambda m: (time.sleep(1e-3), seen.append(m.time_boot_ms)))
+    sender = Codec(1, 1)
+    n = 150  # well inside the socket's receive buffer (208 KiB here: ~270): the kernel drops none
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for i in range(n):
+            msg = sender.mav.attitude_encode(i, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            s.sendto(sender.encode(msg), t.endpoint.local_address)
+        v.drain(timeout=30)
+        got = list(seen)
+    v.close()
+    assert got == list(range(n))
+    with pytest.raises(core.GroundStationError, match="closed"):
+        v.drain(timeout=1)
 
 
 def test_demo_fault_schedule_from_the_paper() -> None:

@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import errno
+import os
 import select
 import socket
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 
 from link.codec import Codec
 from link.dialect import dialect, make
-from link.udp import UdpEndpoint
+from link.open import open_transport
+from link.udp import GCS_RCVBUF_BYTES, UdpEndpoint, free_port
 
 LOOP = "127.0.0.1"
 TIMEOUT_S = 2.0
@@ -190,3 +193,35 @@ def test_pymavlink_script_reads_our_messages_over_udp():
             assert data[0] == 0xFD  # mavutil speaks MAVLink 2 with our dialect
     finally:
         conn.close()
+
+
+def _rcvbuf(fd: int) -> int:
+    """The receive buffer the kernel gave the socket ``fd`` [bytes, as getsockopt reports]."""
+    s = socket.socket(fileno=os.dup(fd))
+    try:
+        return s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    finally:
+        s.close()
+
+
+def test_a_ground_station_socket_asks_for_a_large_receive_buffer() -> None:
+    """A ground station's UDP socket asks for GCS_RCVBUF_BYTES (granted up to the kernel's
+    net.core.rmem_max); a vehicle's keeps the system default."""
+    rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+    default = UdpEndpoint((LOOP, 0))
+    try:
+        base = _rcvbuf(default.fileno())
+    finally:
+        default.close()
+    gcs = open_transport(f"udp://{LOOP}:{free_port()}", role="gcs")
+    out = open_transport(f"udpout://{LOOP}:{free_port()}", role="gcs")
+    veh = open_transport(f"udp://{LOOP}:{free_port()}", role="vehicle")
+    try:
+        want = min(GCS_RCVBUF_BYTES, rmem_max)  # Linux reports twice what it grants
+        assert _rcvbuf(gcs.fileno()) >= want and _rcvbuf(out.fileno()) >= want
+        assert _rcvbuf(veh.fileno()) == base
+        if rmem_max > 2 * base:
+            assert _rcvbuf(gcs.fileno()) > base
+    finally:
+        for t in (gcs, out, veh):
+            t.close()

@@ -49,6 +49,8 @@ VEHICLE_COMPID = MAV_COMP_ID_AUTOPILOT1
 RETRY_S = 0.3
 #: messages of one type kept for :meth:`Connection.history`
 HISTORY_LEN = 6000
+#: datagrams the receiver reads from the transport in one pass, at most
+RX_BATCH = 2000
 
 Hook = Callable[[Any], None]
 
@@ -135,6 +137,10 @@ class Connection:
         self._st_last_id = 0
         self._rate_window: collections.deque[float] = collections.deque()
         self._stop = threading.Event()
+        #: receive passes finished (under ``_state``), and whether the last one read as many
+        #: datagrams as one pass takes (more may be waiting): for :meth:`drain`
+        self._rx_passes = 0
+        self._rx_last_full = False
         self._rx_thread = threading.Thread(target=self._receiver, name="gcs-rx", daemon=True)
 
     def start(self) -> None:
@@ -237,7 +243,7 @@ class Connection:
                 with self._io:
                     if self._closed:
                         return
-                    got = self.transport.recv_all(2000)
+                    got = self.transport.recv_all(RX_BATCH)
             except Exception as e:
                 if self._stop.is_set():
                     return
@@ -251,6 +257,10 @@ class Connection:
                     msgs = self.codec.parse(data)
                 for m in msgs:
                     self._dispatch(m)
+            with self._state:
+                self._rx_passes += 1
+                self._rx_last_full = len(got) >= RX_BATCH
+                self._state.notify_all()
 
     def _dispatch(self, m: Any) -> None:
         st = self.stats
@@ -339,6 +349,27 @@ class Connection:
             raise TimeoutError(f"no {name} within {timeout:g} s") from None
         finally:
             self.unsubscribe(q)
+
+    def drain(self, timeout: float = 5.0) -> None:
+        """Return once every datagram that had reached the transport when called has been
+        dispatched (its hooks and callbacks run): after the vehicle has stopped, what it sent is
+        all received. Raises TimeoutError if the receiver is that far behind after ``timeout``
+        seconds, or GroundStationError if the connection is closed."""
+        end = time.monotonic() + timeout
+        with self._state:
+            # the pass after the one under way began after this call: it read what was there
+            target = self._rx_passes + 2
+            while True:
+                while self._rx_passes < target:
+                    left = end - time.monotonic()
+                    if self._closed:
+                        raise GroundStationError("the connection is closed")
+                    if left <= 0:
+                        raise TimeoutError(f"{self.url}: receiver not drained within {timeout:g} s")
+                    self._state.wait(min(left, 0.1))
+                if not self._rx_last_full:
+                    return
+                target = self._rx_passes + 1  # that pass took a full batch: read on
 
     def wait_for(
         self, condition: Callable[[], bool], timeout: float = 10.0, what: str = "condition"

@@ -193,6 +193,11 @@ class Vehicle:
         TimeoutError naming ``what``."""
         self.connection.wait_for(lambda: predicate(self), timeout, what)
 
+    def drain(self, timeout: float = 5.0) -> None:
+        """Wait until every datagram already received has been handled
+        (:meth:`Connection.drain`): after the vehicle stopped, its last telemetry is in."""
+        self.connection.drain(timeout)
+
     def latest(self, name: str) -> Any:
         """The last message of type ``name`` (e.g. ``"ATTITUDE"``), or None."""
         return self.connection.latest(name)

@@ -27,7 +27,7 @@ from ground_station.lab.campaign.units import base_record, outcome
 from ground_station.lab.metrics import position_rmse
 from link.dialect import MAV_CMD_MISSION_START, MAV_RESULT_UNSUPPORTED
 from link.open import parse_url
-from link.udp import UdpTransport
+from link.udp import GCS_RCVBUF_BYTES, UdpTransport
 
 #: ``--live`` values that mean "start a fresh vehicle process per run on a free loopback port"
 LIVE_SPAWN_URLS = ("spawn", "udp://127.0.0.1:0", "udp://localhost:0")
@@ -197,7 +197,7 @@ def fly_live(
     scen_file = wd / "scenario.toml"
     scen_file.write_text(toml_dumps(vdoc), encoding="utf-8")
     logdir = wd / "vehicle"
-    t = UdpTransport.open(("127.0.0.1", 0))
+    t = UdpTransport.open(("127.0.0.1", 0), rcvbuf=GCS_RCVBUF_BYTES)
     port = int(t.endpoint.local_address[1])
     url = f"udp://127.0.0.1:{port}"
     v = Vehicle(t, url)
@@ -240,7 +240,9 @@ def fly_live(
             proc.wait(max(deadline - time.monotonic(), 0.1))
         except subprocess.TimeoutExpired:
             raise TimeoutError(f"live run over {timeout_s:g} s") from None
-        time.sleep(0.05)  # the last datagrams
+        # the vehicle has exited: all it sent is waiting at our socket. A fixed pause lost the
+        # last quarter second of telemetry when the receiver ran behind on a loaded machine
+        v.drain(timeout=max(deadline - time.monotonic(), 1.0))
     finally:
         for r in removers:
             r()
