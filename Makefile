@@ -26,13 +26,15 @@ $(DEV): pyproject.toml $(BASE)
 demo: $(BASE)
 	$(BIN)/quadftc demo
 
-## test: install with the test extra, then run the whole suite (slow end-to-end tests included) on
-## both cores (pytest-xdist). Our sources are byte-compiled first: where Python runs with
-## PYTHONDONTWRITEBYTECODE (as on many CI runners) each of the suite's command-line and vehicle
-## processes would compile them again
+## test: install with the test extra, then run the whole suite (slow end-to-end tests included)
+## with pytest-xdist: three workers on a 2-core machine, since about a fifth of the suite's time is
+## spent waiting on real-time vehicles and subprocesses (2026-12-25, quiet: 398-463 s against
+## 479-504 s on two workers), and work stealing, so that no worker idles at the end beside a long
+## test. Our sources are byte-compiled first: where Python runs with PYTHONDONTWRITEBYTECODE (as on
+## many CI runners) each of the suite's command-line and vehicle processes would compile them again
 test: $(DEV)
 	$(BIN)/python -m compileall -q firmware_sim ground_station link
-	$(BIN)/python -m pytest -n 2
+	$(BIN)/python -m pytest -n 3 --dist worksteal
 
 lint: $(DEV)
 	$(BIN)/ruff check .
