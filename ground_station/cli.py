@@ -128,6 +128,7 @@ COMMANDS: tuple[Command, ...] = (
         (
             "quadftc tune scenarios/tune/absmc.toml --out tune-absmc",
             "quadftc tune scenarios/tune/pid.toml --out tune-pid --resume   # after Ctrl-C",
+            "quadftc tune scenarios/tune/indi.toml --scheduler tcp://127.0.0.1:8786   # on Dask",
             "quadftc run scenarios/paper/s1_wind.toml --gains tune-absmc/gains.toml",
         ),
     ),

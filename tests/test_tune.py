@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dask.distributed import Client, LocalCluster
 from pymavlink.mavparm import MAVParmDict
 
 from firmware_sim.config.controller import load_gains_file
@@ -30,6 +31,7 @@ from ground_station.cli import main
 from ground_station.demo import ROOT
 from ground_station.lab.campaign.reader import parse_campaign
 from ground_station.lab.metrics import QUANTITIES
+from ground_station.lab.tune.flights import PoolFlights, open_flights
 from ground_station.lab.tune.objective import Flight, flight_cost, fly, score
 from ground_station.lab.tune.optimiser import run_generations, start
 from ground_station.lab.tune.spec import load_tune
@@ -155,20 +157,20 @@ def test_a_generation_is_one_batch_with_each_vehicles_gains(tmp_path):
         assert alone.rmse(0) == flights[c][1].rmse
 
 
-def _tuned(spec, out: Path, interrupt_after: int | None = None) -> dict[str, float]:
-    state = start(spec, out, resume=False)
+def _tuned(spec, out: Path, interrupt_after: int | None = None, flights=None) -> dict[str, float]:
+    state = start(spec, out, resume=False, flights=flights)
 
     def stop(s):
         if interrupt_after is not None and s.generation == interrupt_after:
             raise KeyboardInterrupt
 
     try:
-        state = run_generations(spec, state, out, on_generation=stop)
+        state = run_generations(spec, state, out, on_generation=stop, flights=flights)
     except KeyboardInterrupt:
         np.random.seed(12345)  # noqa: NPY002 (a new process: cma samples from this one)
         state = start(spec, out, resume=True)  # loads the saved state, numpy's included
         assert state.generation == interrupt_after
-        state = run_generations(spec, state, out)
+        state = run_generations(spec, state, out, flights=flights)
     return {"best": state.best_values, "history": [h["scores"] for h in state.history]}
 
 
@@ -183,6 +185,44 @@ def test_same_seed_same_result_and_resume_equals_uninterrupted(tmp_path):
         load_tune(_write(tmp_path, SMALL.replace("seed = 3", "seed = 4"))), tmp_path / "d"
     )
     assert other["history"] != a["history"]  # the seed matters
+
+
+def test_workers_and_a_dask_cluster_tune_as_one_process_does(tmp_path, capsys):
+    """--workers 2 (a process pool, two slices of the population per scenario) and a Dask
+    cluster (two workers) fly every candidate to the same numbers as the one batch in this
+    process: the same scores in every generation, the same gains."""
+    spec = load_tune(_write(tmp_path, SMALL))
+    inline = _tuned(spec, tmp_path / "inline")
+    pool = open_flights(workers=2)
+    try:
+        assert isinstance(pool, PoolFlights) and pool.threads == max(1, (os.cpu_count() or 1) // 2)
+        assert _tuned(spec, tmp_path / "pool", flights=pool) == inline
+    finally:
+        pool.close()
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None
+    )
+    client = Client(cluster)
+    try:
+        dask = open_flights(scheduler=client)
+        assert dask.slots == 2
+        assert _tuned(spec, tmp_path / "dask", flights=dask) == inline
+        dask.close()
+    finally:
+        client.close()
+        cluster.close()
+    # the command line: the same summary; a count below 1 is refused before any flight
+    out = tmp_path / "cli"
+    argv = ["tune", str(tmp_path / "t.toml"), "--out", str(out), "--json", "--workers", "2"]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["tuned"] == {name: inline["best"][name] for name in ("x.k", "y.k")}
+    assert main(["tune", str(tmp_path / "t.toml"), "--workers", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--workers" in err and "an integer >= 1" in err
+    with pytest.raises(SystemExit):  # argparse: not allowed with each other
+        main(["tune", str(tmp_path / "t.toml"), "--workers", "2", "--scheduler", "tcp://x:1"])
+    assert "not allowed with argument" in capsys.readouterr().err
 
 
 def test_ctrl_c_inside_cma_is_not_swallowed(tmp_path, monkeypatch):
@@ -444,3 +484,17 @@ def test_scenario_1_position_gains_diverge_in_the_fault_scenarios(scenario, caps
     assert main(["run", str(ROOT / "scenarios/paper/s1_wind.toml"), "--gains", str(gains),
                  "--seed", "11", "--json"]) == 0  # fmt: skip
     assert json.loads(capsys.readouterr().out)["rmse"]["x"] < 1.22e-3 / 10
+
+
+def test_the_generation_benchmark_compares_worker_counts():
+    """``benchmarks/tune.py --workers 1 2`` (docs/benchmarks.md, "Tuning"), cut to a small
+    generation: both counts fly the same flights (the script checks) and are reported."""
+    r = subprocess.run(
+        [sys.executable, "benchmarks/tune.py", "--population", "4", "--seeds", "2",
+         "--duration", "0.5", "--workers", "1", "2", "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert set(out["s_per_generation_by_workers"]) == {"1", "2"}
+    assert out["vehicles"] == 8 and out["s_per_generation"] > 0

@@ -12,12 +12,13 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.config.errors import ConfigError
+from ground_station.lab.tune.flights import FlightsLost, open_flights
 from ground_station.lab.tune.optimiser import evaluate, run_generations, start
 from ground_station.lab.tune.outputs import write_outputs
 from ground_station.lab.tune.report import write_report
 from ground_station.lab.tune.spec import TuneSpec, load_tune
 
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def configure_tune_parser(tp: argparse.ArgumentParser) -> None:
@@ -26,6 +27,15 @@ def configure_tune_parser(tp: argparse.ArgumentParser) -> None:
     tp.add_argument("--out", help="output folder (default: tune-<name>)")
     tp.add_argument("--generations", type=int, help="override optimiser.generations")
     tp.add_argument("--seed", type=int, help="override optimiser.seed")
+    where = tp.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="local worker processes, each flying a slice of the population "
+        "(default 1: in this process, the batch kernel on every core)",
+    )
+    where.add_argument("--scheduler", default=None, help="Dask scheduler address, tcp://HOST:8786")
     tp.add_argument(
         "--resume", action="store_true", help="go on from the last finished generation in --out"
     )
@@ -73,11 +83,24 @@ def run_tune_command(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     spec = _overridden(load_tune(args.file), args)
     out = Path(args.out or f"tune-{spec.name}")
-    state = start(spec, out, args.resume)
-    if args.resume:
-        print(f"resuming after generation {state.generation}", file=sys.stderr)
-    state = run_generations(spec, state, out, progress=lambda m: print(m, file=sys.stderr))
-    ev = evaluate(spec, state)
+    flights = open_flights(getattr(args, "workers", 1), getattr(args, "scheduler", None))
+    try:
+        state = start(spec, out, args.resume, flights)
+        if args.resume:
+            print(f"resuming after generation {state.generation}", file=sys.stderr)
+        state = run_generations(
+            spec, state, out, progress=lambda m: print(m, file=sys.stderr), flights=flights
+        )
+        ev = evaluate(spec, state, flights)
+    except FlightsLost as e:
+        print(
+            f"quadftc tune: {e}; the last finished generation is saved in {out}: "
+            "run the same command with --resume to go on",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+    finally:
+        flights.close()
     summary = summary_of(spec, state, ev, time.perf_counter() - t0)
     command = "quadftc tune " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     note = (

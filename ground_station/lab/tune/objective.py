@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_sim.config.scenario import Scenario
+from firmware_sim.fcs.plugin import ControllerPlugin
 from firmware_sim.sim.kernel import M_COUNT, M_TRACK, TRACK_NAMES
 from firmware_sim.sim.simulation import Simulation
 from ground_station.lab.tables import PAPER_TABLE3
@@ -42,24 +44,39 @@ def fly(
     """Fly every candidate (gain values) on every seed of one scenario in ONE batched
     :class:`Simulation` (candidate-major: vehicle ``c * len(seeds) + j`` is candidate c, seed j).
     Returns the flights per candidate and the wall time of the batch [s]."""
-    obj = spec.objective
-    plugin = spec.plugin
+    return fly_scenario(
+        spec.plugin, spec.controller, spec.start, spec.objective, ts.scenario, candidates, seeds
+    )
+
+
+def fly_scenario(
+    plugin: ControllerPlugin,
+    controller: str,
+    start: Mapping[str, float],
+    obj: Objective,
+    scenario: Scenario,
+    candidates: Sequence[Mapping[str, float]],
+    seeds: Sequence[int],
+) -> tuple[list[list[Flight]], float]:
+    """:func:`fly` from its parts: the controller ``plugin`` named ``controller``, the gains a
+    candidate that breaks the plug-in's rule flies instead (``start``), the objective (whether
+    the batch keeps a log) and the scenario (what a worker process is sent)."""
     n_seeds = len(seeds)
     sim = Simulation(
-        ts.scenario,
+        scenario,
         seeds=[s for _ in candidates for s in seeds],
-        controller=spec.controller,
+        controller=controller,
         log_every=obj.log_every if obj.needs_log else 0,
     )
     invalid = []
     for c, values in enumerate(candidates):
         bad = plugin.check is not None and plugin.check(values) is not None
         invalid.append(bad)
-        p = plugin.params(spec.start if bad else values)
+        p = plugin.params(start if bad else values)
         sim.ctrl_p[c * n_seeds : (c + 1) * n_seeds] = p
     res = sim.run()
-    n_steps = ts.scenario.n_steps
-    omega_max = ts.scenario.truth.omega_max
+    n_steps = scenario.n_steps
+    omega_max = scenario.truth.omega_max
     out: list[list[Flight]] = []
     for c in range(len(candidates)):
         row = []

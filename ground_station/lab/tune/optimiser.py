@@ -1,6 +1,7 @@
 """CMA-ES over a tune file's gains (the ``cma`` package, ask and tell, in normalised coordinates
 bounded to [0, 1]): one generation flies the whole population on every training seed in one
-batched :class:`Simulation` per training scenario. The state is saved after each finished
+batched :class:`Simulation` per training scenario, or in slices on workers
+(:mod:`ground_station.lab.tune.flights`). The state is saved after each finished
 generation, so an interrupted run resumes from there and ends as an uninterrupted one would."""
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from firmware_sim.config.errors import ConfigError
-from ground_station.lab.tune.objective import Flight, fly, normalisers, score, summarise
+from ground_station.lab.tune.flights import InlineFlights
+from ground_station.lab.tune.objective import Flight, normalisers, score, summarise
 from ground_station.lab.tune.spec import TuneSpec
 
 STATE_FILE = "state.pkl"
@@ -118,21 +120,21 @@ def _ctrl_c_after() -> Iterator[None]:
 
 
 def fly_generation(
-    spec: TuneSpec, candidates: list[dict[str, float]], seeds: tuple[int, ...]
+    spec: TuneSpec,
+    candidates: list[dict[str, float]],
+    seeds: tuple[int, ...],
+    flights: Any = None,
 ) -> tuple[dict[str, list[list[Flight]]], float]:
-    """Every candidate on every seed of every training scenario: one batch per scenario.
-    Returns ``{scenario id: flights per candidate}`` and the wall time [s]."""
-    out: dict[str, list[list[Flight]]] = {}
-    wall = 0.0
-    for ts in spec.scenarios:
-        out[ts.id], w = fly(spec, ts, candidates, seeds)
-        wall += w
-    return out, wall
+    """Every candidate on every seed of every training scenario, where ``flights`` flies them
+    (:func:`~ground_station.lab.tune.flights.open_flights`; None: in this process, one batch
+    per scenario). Returns ``{scenario id: flights per candidate}`` and the wall time [s]."""
+    return (flights or InlineFlights()).fly(spec, candidates, seeds)
 
 
-def start(spec: TuneSpec, out: Path, resume: bool) -> TuneState:
+def start(spec: TuneSpec, out: Path, resume: bool, flights: Any = None) -> TuneState:
     """The state to go on from: the saved one (``resume``), or a fresh one after flying the
-    starting gains on the training seeds (the baseline the objective is normalised by)."""
+    starting gains on the training seeds (the baseline the objective is normalised by) where
+    ``flights`` flies (:func:`fly_generation`)."""
     out.mkdir(parents=True, exist_ok=True)
     if resume:
         return _load(spec, out)
@@ -140,9 +142,9 @@ def start(spec: TuneSpec, out: Path, resume: bool) -> TuneState:
         raise ConfigError(
             "--out", str(out), f"holds a tune run ({STATE_FILE})", "--resume, or another folder"
         )
-    flights, _wall = fly_generation(spec, [spec.start], spec.train_seeds)
-    norms = {ts.id: normalisers(spec.objective, ts, flights[ts.id][0]) for ts in spec.scenarios}
-    base = score(spec, {k: v[0] for k, v in flights.items()}, norms)
+    flown, _wall = fly_generation(spec, [spec.start], spec.train_seeds, flights)
+    norms = {ts.id: normalisers(spec.objective, ts, flown[ts.id][0]) for ts in spec.scenarios}
+    base = score(spec, {k: v[0] for k, v in flown.items()}, norms)
     state = TuneState(
         digest=spec.digest,
         seed=spec.seed,
@@ -164,11 +166,12 @@ def run_generations(
     out: Path,
     progress: Callable[[str], None] = lambda _m: None,
     on_generation: Callable[[TuneState], None] = lambda _s: None,
+    flights: Any = None,
 ) -> TuneState:
     """Run generations until ``spec.generations`` are finished, saving the state after each;
     ``progress`` gets one line per generation (scores, wall time, ETA) and ``on_generation`` the
     state once it is saved (a KeyboardInterrupt from it, as from Ctrl-C, leaves a resumable
-    state)."""
+    state). ``flights``: where they fly (:func:`fly_generation`)."""
     es = state.es
     walls: list[float] = []
     while state.generation < spec.generations:
@@ -176,9 +179,9 @@ def run_generations(
         with _ctrl_c_after():
             X = es.ask()
         candidates = [spec.values(x) for x in X]
-        flights, _sim_wall = fly_generation(spec, candidates, spec.train_seeds)
+        flown, _sim_wall = fly_generation(spec, candidates, spec.train_seeds, flights)
         scores = [
-            score(spec, {sid: f[c] for sid, f in flights.items()}, state.norms)
+            score(spec, {sid: f[c] for sid, f in flown.items()}, state.norms)
             for c in range(len(candidates))
         ]
         with _ctrl_c_after():
@@ -190,7 +193,7 @@ def run_generations(
             state.best_values = dict(candidates[best])
         mean_values = spec.values(favourite)
         diverged = sum(
-            f.diverged_at_s is not None for fl in flights.values() for row in fl for f in row
+            f.diverged_at_s is not None for fl in flown.values() for row in fl for f in row
         )
         walls.append(time.perf_counter() - t0)
         state.history.append(
@@ -205,7 +208,7 @@ def run_generations(
                 "diverged": diverged,
                 "diverged_by_scenario": {
                     sid: sum(f.diverged_at_s is not None for row in fl for f in row)
-                    for sid, fl in flights.items()
+                    for sid, fl in flown.items()
                 },
                 "vehicles": len(candidates) * len(spec.train_seeds) * len(spec.scenarios),
                 "wall_s": walls[-1],
@@ -231,17 +234,18 @@ def _hms(s: float) -> str:
     return f"{s // 60}m{s % 60:02d}s"
 
 
-def evaluate(spec: TuneSpec, state: TuneState) -> dict[str, Any]:
+def evaluate(spec: TuneSpec, state: TuneState, flights: Any = None) -> dict[str, Any]:
     """The starting and the tuned gains on the training and the held-out seeds (one batch per
-    scenario): per scenario and seed set, the mean RMSE, divergences, saturation and effort."""
+    scenario, or where ``flights`` flies: :func:`fly_generation`): per scenario and seed set,
+    the mean RMSE, divergences, saturation and effort."""
     seeds = spec.train_seeds + spec.held_out_seeds
-    flights, wall = fly_generation(spec, [spec.start, state.best_values], seeds)
+    flown, wall = fly_generation(spec, [spec.start, state.best_values], seeds, flights)
     n_train = len(spec.train_seeds)
     out: dict[str, Any] = {"wall_s": wall, "scenarios": {}}
     for ts in spec.scenarios:
         rows = {}
         for label, c in (("before", 0), ("after", 1)):
-            fl = flights[ts.id][c]
+            fl = flown[ts.id][c]
             rows[label] = {
                 "train": summarise(fl[:n_train]),
                 "held_out": summarise(fl[n_train:]),
