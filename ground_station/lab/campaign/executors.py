@@ -121,32 +121,39 @@ class PoolExecutor:
         self.pool.shutdown(wait=not cancel, cancel_futures=cancel)
 
 
+def dask_client(scheduler: Any) -> tuple[Any, bool]:
+    """``(client, opened here)`` for ``--scheduler``: a Dask scheduler's address, connected to
+    (30 s at most), or a ``dask.distributed.Client`` given as is. Raises :class:`ConfigError`
+    when dask.distributed is not installed or the scheduler cannot be reached."""
+    try:  # lazy: an optional dependency (the campaign extra), heavy to import
+        from dask.distributed import Client
+    except ImportError:
+        raise ConfigError(
+            "--scheduler",
+            "scheduler",
+            "dask.distributed is not installed",
+            "pip install 'dask[distributed]'",
+        ) from None
+    if not isinstance(scheduler, str):
+        return scheduler, False
+    try:
+        return Client(scheduler, timeout=30), True
+    except (OSError, TimeoutError, ValueError) as e:
+        raise ConfigError(
+            "--scheduler",
+            "scheduler",
+            f"cannot reach the Dask scheduler {scheduler!r} ({e})",
+            "the address of a running scheduler, tcp://HOST:8786",
+        ) from None
+
+
 class DaskExecutor:
     """Units as tasks on a Dask distributed cluster (``dask.distributed.Client``)."""
 
     def __init__(self, scheduler: Any) -> None:
-        try:  # lazy: an optional dependency (the campaign extra), heavy to import
-            from dask.distributed import Client, wait
-        except ImportError:
-            raise ConfigError(
-                "--scheduler",
-                "scheduler",
-                "dask.distributed is not installed",
-                "pip install 'dask[distributed]'",
-            ) from None
-        if isinstance(scheduler, str):
-            try:
-                self.client = Client(scheduler, timeout=30)
-            except (OSError, TimeoutError, ValueError) as e:
-                raise ConfigError(
-                    "--scheduler",
-                    "scheduler",
-                    f"cannot reach the Dask scheduler {scheduler!r} ({e})",
-                    "the address of a running scheduler, tcp://HOST:8786",
-                ) from None
-            self._own = True
-        else:
-            self.client, self._own = scheduler, False
+        self.client, self._own = dask_client(scheduler)  # says so if dask is not installed
+        from dask.distributed import wait  # lazy, as in dask_client
+
         n = sum(self.client.nthreads().values()) or 1
         self.slots = 2 * n
         self.fatal: str | None = None  # set when the cluster is gone: the campaign stops

@@ -22,6 +22,7 @@ from firmware_sim import registry
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.scenario import Scenario
 from firmware_sim.fcs.plugin import ControllerPlugin
+from ground_station.lab.campaign.executors import dask_client
 from ground_station.lab.tune.objective import Flight, fly, fly_scenario
 from ground_station.lab.tune.spec import Objective, TuneSpec
 
@@ -143,24 +144,7 @@ class DaskFlights(_Distributed):
     one thread."""
 
     def __init__(self, scheduler: Any) -> None:
-        try:  # lazy: an optional dependency (the campaign extra), heavy to import
-            from dask.distributed import Client
-        except ImportError:
-            raise ConfigError(
-                "--scheduler", "scheduler", "dask.distributed is not installed",
-                "pip install 'dask[distributed]'",
-            ) from None  # fmt: skip
-        if isinstance(scheduler, str):
-            try:
-                self.client = Client(scheduler, timeout=30)
-            except (OSError, TimeoutError, ValueError) as e:
-                raise ConfigError(
-                    "--scheduler", "scheduler", f"cannot reach the Dask scheduler {scheduler!r} "
-                    f"({e})", "the address of a running scheduler, tcp://HOST:8786",
-                ) from None  # fmt: skip
-            self._own = True
-        else:
-            self.client, self._own = scheduler, False
+        self.client, self._own = dask_client(scheduler)
         self.slots = max(1, sum(self.client.nthreads().values()))
         self.threads = 1
 
