@@ -3,6 +3,7 @@ loopback. Every socket binds 127.0.0.1, every wait is bounded."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import socket
@@ -26,7 +27,7 @@ from ground_station.client import (
     core,
     fault_spec,
 )
-from ground_station.demo import fault_requests, strip_faults
+from ground_station.demo import configure_demo_parser, fault_requests, run_demo, strip_faults
 from link.codec import Codec
 from link.udp import UdpTransport, free_port
 
@@ -350,15 +351,12 @@ def test_zenoh_vehicle_flag_cli_and_client_over_zenoh(capsys: pytest.CaptureFixt
 
 @pytest.mark.slow
 def test_demo_short_run_writes_a_report(tmp_path: Path) -> None:
-    import argparse
-
-    from ground_station.demo import configure_demo_parser, run_demo
-
+    """The demo at its default speed (three times real time), cut to 12 s of the helix. At ten
+    times real time a ground station held up for 0.1 s on a loaded machine sends the helix's
+    setpoint a simulated second late, and the tracking figure measured the machine's load."""
     p = argparse.ArgumentParser()
     configure_demo_parser(p)
-    args = p.parse_args(
-        ["--speed", "10", "--duration", "12", "--out", str(tmp_path), "--no-display"]
-    )
+    args = p.parse_args(["--duration", "12", "--out", str(tmp_path), "--no-display"])
     assert run_demo(args) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["faults_injected"] == 9  # the 4 noise segments and the 5 of the t = 10 s phase
