@@ -429,6 +429,56 @@ def test_ctrl_c_then_resume_from_the_command_line(tmp_path):
     }
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def test_a_killed_pool_worker_stops_the_tune_and_resume_goes_on(tmp_path):
+    """SIGKILL to a pool worker of `quadftc tune --workers 2` after the first generation: the
+    tune exits 1 saying --resume goes on (no traceback, no gains.toml), and --resume ends with
+    the gains of an uninterrupted run."""
+    path = _write(tmp_path, SMALL.replace("generations = 2", "generations = 3"))
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "ground_station.cli", "tune", str(path), "--out", str(out),
+           "--workers", "2"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    seen, killed = [], []
+    try:
+        for line in proc.stderr:
+            seen.append(line)
+            if "generation 1/3" in line:
+                # the pool's workers are the children of its forkserver, itself our child
+                workers = [w for c in _children(proc.pid) for w in _children(c)]
+                assert workers, "".join(seen)
+                os.kill(workers[0], signal.SIGKILL)
+                killed.append(workers[0])
+                break
+        rest = proc.stderr.read()
+        assert killed, "".join(seen)
+        assert proc.wait(timeout=300) == 1, rest
+    finally:
+        proc.kill()
+    assert "a worker of the process pool died" in rest and "--resume" in rest, rest
+    assert "Traceback" not in rest and not (out / "gains.toml").exists()
+    done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    resumed = json.loads((out / "summary.json").read_text())
+    straight = _tuned(load_tune(path), tmp_path / "straight")
+    assert {k: resumed["tuned"][k] for k in ("x.k", "y.k")} == {
+        k: straight["best"][k] for k in ("x.k", "y.k")
+    }
+
+
 @pytest.mark.slow
 def test_s3_fault_groups_benchmark_shows_which_faults_bring_the_pid_down():
     """docs/tune.md's `python benchmarks/s3_faults.py` (one seed, the PID): the actuator faults
