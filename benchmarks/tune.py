@@ -80,6 +80,7 @@ def main() -> None:
     out = {
         "s_per_generation": statistics.median(walls),
         "s_per_generation_by_workers": by_workers,
+        "walls_s_by_workers": {n: [r[n] for r in runs] for n in args.workers},
         "population": args.population,
         "seeds": args.seeds,
         "vehicles": vehicles,
