@@ -396,6 +396,26 @@ def test_json_summary_and_progress_with_eta(tmp_path, capsys):
     assert set(summary["evaluation"]["scenarios"]) == {"s1_wind"}
 
 
+def _act_after_generation_1(cmd: list[str], cwd: Path, act) -> tuple[int, str]:
+    """Run the tune command ``cmd`` (3 generations); once it reports generation 1, call
+    ``act(proc)``; return its exit code and the rest of its stderr (bounded waits)."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
+    seen, acted = [], False
+    try:
+        for line in proc.stderr:
+            seen.append(line)
+            if "generation 1/3" in line:
+                act(proc)
+                acted = True
+                break
+        rest = proc.stderr.read()
+        assert acted, "".join(seen)
+        return proc.wait(timeout=300), rest
+    finally:
+        proc.kill()
+
+
 def test_ctrl_c_then_resume_from_the_command_line(tmp_path):
     """SIGINT to a real `quadftc tune` after its first generation, then --resume: the gains of an
     uninterrupted run."""
@@ -403,20 +423,8 @@ def test_ctrl_c_then_resume_from_the_command_line(tmp_path):
     out = tmp_path / "o"
     cmd = [sys.executable, "-m", "ground_station.cli", "tune", str(path), "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
-    seen, sent = [], False
-    try:
-        for line in proc.stderr:
-            seen.append(line)
-            if "generation 1/3" in line:
-                proc.send_signal(signal.SIGINT)
-                sent = True
-                break
-        rest = proc.stderr.read()
-        assert sent, "".join(seen)
-        assert proc.wait(timeout=300) == 130, rest
-    finally:
-        proc.kill()
+    rc, rest = _act_after_generation_1(cmd, tmp_path, lambda proc: proc.send_signal(signal.SIGINT))
+    assert rc == 130, rest
     assert "interrupted" in rest and not (out / "gains.toml").exists()
     done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr
@@ -451,23 +459,15 @@ def test_a_killed_pool_worker_stops_the_tune_and_resume_goes_on(tmp_path):
     cmd = [sys.executable, "-m", "ground_station.cli", "tune", str(path), "--out", str(out),
            "--workers", "2"]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
-    seen, killed = [], []
-    try:
-        for line in proc.stderr:
-            seen.append(line)
-            if "generation 1/3" in line:
-                # the pool's workers are the children of its forkserver, itself our child
-                workers = [w for c in _children(proc.pid) for w in _children(c)]
-                assert workers, "".join(seen)
-                os.kill(workers[0], signal.SIGKILL)
-                killed.append(workers[0])
-                break
-        rest = proc.stderr.read()
-        assert killed, "".join(seen)
-        assert proc.wait(timeout=300) == 1, rest
-    finally:
-        proc.kill()
+
+    def kill_a_worker(proc: subprocess.Popen) -> None:
+        # the pool's workers are the children of its forkserver, itself our child
+        workers = [w for c in _children(proc.pid) for w in _children(c)]
+        assert workers, "no pool worker found"
+        os.kill(workers[0], signal.SIGKILL)
+
+    rc, rest = _act_after_generation_1(cmd, tmp_path, kill_a_worker)
+    assert rc == 1, rest
     assert "a worker of the process pool died" in rest and "--resume" in rest, rest
     assert "Traceback" not in rest and not (out / "gains.toml").exists()
     done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, env=env, timeout=300)

@@ -25,6 +25,13 @@ def default_workers() -> int:
     return 1
 
 
+def pool_context() -> Any:
+    """The start method of our process pools: forkserver where there is one, else spawn (never
+    fork: the parent's numba threads and open sockets must not be copied)."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
 class InlineExecutor:
     """Runs units in this process, one at a time (parallel kernel inside)."""
 
@@ -62,9 +69,7 @@ class PoolExecutor:
         self._new_pool()
 
     def _new_pool(self) -> None:
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
-        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=pool_context())
 
     def _restart(self) -> None:
         self.breaks += 1

@@ -92,9 +92,9 @@ def base_record(p: dict, seed: int) -> dict[str, Any]:
     }
 
 
-def _set_threads(n: int) -> None:
-    """Threads of the multi-core kernel for units flown by this thread (numba's setting is per
-    thread, so Dask worker threads each get their own)."""
+def set_kernel_threads(n: int) -> None:
+    """Threads of the multi-core kernel for what this thread flies next: a campaign's units, a
+    tune's batches (numba's setting is per thread, so Dask worker threads each get their own)."""
     numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
 
 
@@ -107,7 +107,7 @@ def run_unit(p: dict[str, Any]) -> list[dict[str, Any]]:
     seeds = p["seeds"]
     try:
         if p.get("threads"):
-            _set_threads(int(p["threads"]))
+            set_kernel_threads(int(p["threads"]))
         sc = parse_scenario(p["doc"], p["source"])
         sim = Simulation(
             sc,

@@ -6,7 +6,6 @@ flies")."""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import time
 from collections.abc import Sequence
@@ -15,21 +14,17 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
-import numba
 import numpy as np
 
 from firmware_sim import registry
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.scenario import Scenario
-from firmware_sim.fcs.plugin import ControllerPlugin
-from ground_station.lab.campaign.executors import dask_client
+from ground_station.lab.campaign.executors import dask_client, pool_context
+from ground_station.lab.campaign.units import set_kernel_threads
 from ground_station.lab.tune.objective import Flight, fly, fly_scenario
 from ground_station.lab.tune.spec import Objective, TuneSpec
 
-__all__ = ["Batch", "FlightsLost", "InlineFlights", "fly_batch", "open_flights"]
-
-#: controller name -> its plug-in, looked up once per worker process
-_PLUGINS: dict[str, ControllerPlugin] = {}
+__all__ = ["Batch", "Flights", "FlightsLost", "InlineFlights", "fly_batch", "open_flights"]
 
 
 class FlightsLost(RuntimeError):
@@ -57,11 +52,9 @@ class Batch:
 def fly_batch(b: Batch) -> tuple[list[list[Flight]], float]:
     """Fly one :class:`Batch` (in a worker): the flights per candidate and the batch's wall
     time [s], as :func:`~ground_station.lab.tune.objective.fly` returns them."""
-    plugin = _PLUGINS.get(b.controller)
-    if plugin is None:
-        plugin = _PLUGINS[b.controller] = registry.controller(b.controller)
     if b.threads:
-        numba.set_num_threads(max(1, min(b.threads, numba.config.NUMBA_NUM_THREADS)))
+        set_kernel_threads(b.threads)
+    plugin = registry.controller(b.controller)  # the registry keeps what it loaded
     return fly_scenario(
         plugin, b.controller, b.start, b.objective, b.scenario, b.candidates, b.seeds
     )
@@ -124,9 +117,7 @@ class PoolFlights(_Distributed):
     def __init__(self, workers: int) -> None:
         self.slots = workers
         self.threads = max(1, (os.cpu_count() or 1) // workers)
-        methods = multiprocessing.get_all_start_methods()
-        ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=pool_context())
 
     def _map(self, batches: list[Batch]) -> list[tuple[list[list[Flight]], float]]:
         try:
@@ -162,7 +153,11 @@ class DaskFlights(_Distributed):
             self.client.close()
 
 
-def open_flights(workers: int = 1, scheduler: Any = None) -> InlineFlights | _Distributed:
+#: where a tune flies (:func:`open_flights`)
+Flights = InlineFlights | PoolFlights | DaskFlights
+
+
+def open_flights(workers: int = 1, scheduler: Any = None) -> Flights:
     """Where a tune flies: ``scheduler`` (a Dask address or Client), else ``workers`` local
     processes (1: this process, the batch kernel on every core). Raises :class:`ConfigError`
     for a count below 1 or both given."""

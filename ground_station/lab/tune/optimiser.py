@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from firmware_sim.config.errors import ConfigError
-from ground_station.lab.tune.flights import InlineFlights
+from ground_station.lab.tune.flights import Flights, InlineFlights
 from ground_station.lab.tune.objective import Flight, normalisers, score, summarise
 from ground_station.lab.tune.spec import TuneSpec
 
@@ -123,7 +123,7 @@ def fly_generation(
     spec: TuneSpec,
     candidates: list[dict[str, float]],
     seeds: tuple[int, ...],
-    flights: Any = None,
+    flights: Flights | None = None,
 ) -> tuple[dict[str, list[list[Flight]]], float]:
     """Every candidate on every seed of every training scenario, where ``flights`` flies them
     (:func:`~ground_station.lab.tune.flights.open_flights`; None: in this process, one batch
@@ -131,7 +131,7 @@ def fly_generation(
     return (flights or InlineFlights()).fly(spec, candidates, seeds)
 
 
-def start(spec: TuneSpec, out: Path, resume: bool, flights: Any = None) -> TuneState:
+def start(spec: TuneSpec, out: Path, resume: bool, flights: Flights | None = None) -> TuneState:
     """The state to go on from: the saved one (``resume``), or a fresh one after flying the
     starting gains on the training seeds (the baseline the objective is normalised by) where
     ``flights`` flies (:func:`fly_generation`)."""
@@ -166,7 +166,7 @@ def run_generations(
     out: Path,
     progress: Callable[[str], None] = lambda _m: None,
     on_generation: Callable[[TuneState], None] = lambda _s: None,
-    flights: Any = None,
+    flights: Flights | None = None,
 ) -> TuneState:
     """Run generations until ``spec.generations`` are finished, saving the state after each;
     ``progress`` gets one line per generation (scores, wall time, ETA) and ``on_generation`` the
@@ -234,7 +234,7 @@ def _hms(s: float) -> str:
     return f"{s // 60}m{s % 60:02d}s"
 
 
-def evaluate(spec: TuneSpec, state: TuneState, flights: Any = None) -> dict[str, Any]:
+def evaluate(spec: TuneSpec, state: TuneState, flights: Flights | None = None) -> dict[str, Any]:
     """The starting and the tuned gains on the training and the held-out seeds (one batch per
     scenario, or where ``flights`` flies: :func:`fly_generation`): per scenario and seed set,
     the mean RMSE, divergences, saturation and effort."""
