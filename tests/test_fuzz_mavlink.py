@@ -16,24 +16,21 @@ refused and counted. The long run is ``python benchmarks/fuzz.py --seconds 300``
 from __future__ import annotations
 
 import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
+from benchmark_scripts import load_benchmark
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-_spec = importlib.util.spec_from_file_location(
-    "qftc_fuzz", Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz.py"
-)
-fz = importlib.util.module_from_spec(_spec)
-sys.modules["qftc_fuzz"] = fz
-_spec.loader.exec_module(fz)
+fuzz = load_benchmark("fuzz")
+inputs = load_benchmark("fuzzing.inputs")
+tracing = load_benchmark("fuzzing.tracing")
+Target = load_benchmark("fuzzing.target").Target
 
 
 @pytest.fixture(scope="module")
 def target():
-    t = fz.Target()
+    t = Target()
     yield t
     t.close()
 
@@ -53,13 +50,13 @@ def _field(ftype: str, n: int, name: str, params: list[str]) -> st.SearchStrateg
     elif name == "target_component":
         one = st.sampled_from([1, 1, 0, 190])
     else:
-        lo, hi = fz.INT_RANGES[ftype]
+        lo, hi = inputs.INT_RANGES[ftype]
         one = st.one_of(st.integers(lo, hi), st.integers(max(lo, -3), min(hi, 600)))
     return st.lists(one, min_size=n, max_size=n) if n else one
 
 
 def message(name: str, params: list[str]) -> st.SearchStrategy:
-    cls = fz.CLASSES[name]
+    cls = inputs.CLASSES[name]
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
     fields = {
         f: _field(t, lengths[f], f, params)
@@ -68,14 +65,14 @@ def message(name: str, params: list[str]) -> st.SearchStrategy:
     if name == "SETUP_SIGNING":  # a random key would lock the rest of the run out
         fields["secret_key"] = st.just([0] * 32)
     if name in ("COMMAND_LONG", "COMMAND_INT"):
-        fields["command"] = st.one_of(st.sampled_from(fz.KNOWN_COMMANDS), st.integers(0, 65535))
+        fields["command"] = st.one_of(st.sampled_from(inputs.KNOWN_COMMANDS), st.integers(0, 65535))
     if name == "PARAM_SET":
         fields["param_id"] = st.sampled_from([p.encode() for p in params])
     return st.builds(cls, **fields)
 
 
 PARAMS = [s.name for s in __import__("firmware_sim.vehicle.params").vehicle.params.PARAMS]
-ANY_MSG = st.one_of([message(n, PARAMS) for n in (*fz.HANDLED, *fz.UNHANDLED)])
+ANY_MSG = st.one_of([message(n, PARAMS) for n in (*inputs.HANDLED, *inputs.UNHANDLED)])
 
 
 # derandomize: CI explores the same examples every run (a failure reproduces on the next run);
@@ -100,7 +97,7 @@ def test_any_handled_message_with_any_fields(target, msgs):
 )
 @given(data=st.binary(min_size=0, max_size=600))
 def test_any_bytes(target, data):
-    assert target.run(fz.Case(data, "hypothesis")) == []
+    assert target.run(inputs.Case(data, "hypothesis")) == []
 
 
 def test_the_c_tracer_records_the_lines_the_python_tracer_does(tmp_path):
@@ -115,10 +112,10 @@ def test_the_c_tracer_records_the_lines_the_python_tracer_does(tmp_path):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     files = {str(src)}
-    c_tracer = fz.arc_tracer(files)
-    assert isinstance(c_tracer, fz.CArcTracer)
+    c_tracer = tracing.arc_tracer(files)
+    assert isinstance(c_tracer, tracing.CArcTracer)
     lines = {}
-    for tracer in (c_tracer, fz.ArcTracer(files)):
+    for tracer in (c_tracer, tracing.ArcTracer(files)):
         tracer.reset()
         tracer.start()
         mod.f(5)
@@ -137,7 +134,7 @@ def test_short_coverage_guided_run():
     """From a fresh vehicle (not the module's, whose state depends on which of this module's
     tests pytest-xdist ran before on the same worker). The run itself still varies a little:
     the vehicle's timeouts (offboard, commands, uploads) run on the wall clock."""
-    rep = fz.fuzz(max_execs=1500, seed=0)
+    rep = fuzz.fuzz(max_execs=1500, seed=0)
     d = rep.as_dict()
     assert d["crashes"] == 0, d["crash_examples"]
     assert d["executions"] == 1500
@@ -152,13 +149,13 @@ def test_short_coverage_guided_run():
 def test_the_oracle_reports_what_did_not_happen(target):
     """The invariant checks can fail: an accepted PARAM_SET declared as "must be refused", and
     a datagram the vehicle never receives, are both reported."""
-    ok = fz.CLASSES["PARAM_SET"](1, 1, b"MPC_XY_CRUISE", 1.5, 9)
-    problems = target.send(ok, expect=[fz.Expect("param", ("MPC_XY_CRUISE",), "in range")])
+    ok = inputs.CLASSES["PARAM_SET"](1, 1, b"MPC_XY_CRUISE", 1.5, 9)
+    problems = target.send(ok, expect=[inputs.Expect("param", ("MPC_XY_CRUISE",), "in range")])
     assert any("expected a param rejection" in p for p in problems)
     assert any("refused PARAM_SET changed MPC_XY_CRUISE" in p for p in problems)
     port, target.port = target.port, ("127.0.0.1", 9)  # the discard port: nothing arrives
     try:
-        assert target.run(fz.Case(b"\xfd\x00", "test")) == [
+        assert target.run(inputs.Case(b"\xfd\x00", "test")) == [
             "datagram not accounted for by the codec"
         ]
     finally:

@@ -2,22 +2,21 @@
 leave the vehicle as it was; a non-finite value anywhere in the loop trips the failsafe.
 
 Every test drives a real vehicle and its node in process, one UDP datagram at a time over
-127.0.0.1 (``benchmarks/fuzz.py``'s :class:`Target`: send, ``node.poll()``, two ticks,
+127.0.0.1 (the fuzzer's :class:`Target`, ``benchmarks/fuzzing/target.py``: send, ``node.poll()``, two ticks,
 ``node.emit()``), so the real decoding and dispatch are tested; no threads, no timing.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import re
 import struct
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.faults import parse_segment
@@ -27,20 +26,15 @@ from firmware_sim.vehicle.limits import MAX_FAULT_SEGMENTS, MAX_MISSION_ITEMS
 from firmware_sim.vehicle.modes import MODE_LOITER, MODE_MISSION, MODE_OFFBOARD
 from link.dialect import MAV_RESULT_DENIED, MAV_RESULT_FAILED, MAV_RESULT_UNSUPPORTED
 
-_spec = importlib.util.spec_from_file_location(
-    "qftc_fuzz", Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz.py"
-)
-fz = importlib.util.module_from_spec(_spec)
-sys.modules["qftc_fuzz"] = fz
-_spec.loader.exec_module(fz)
-C = fz.CLASSES
+Target = load_benchmark("fuzzing.target").Target
+C = load_benchmark("fuzzing.inputs").CLASSES
 NAN = math.nan
 INF = math.inf
 
 
 @pytest.fixture
 def tg(tmp_path):
-    t = fz.Target(log_dir=tmp_path, capture=True, rebuild=False)
+    t = Target(log_dir=tmp_path, capture=True, rebuild=False)
     yield t
     t.close()
 

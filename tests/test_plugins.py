@@ -7,16 +7,14 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import importlib.util
 import io
 import json
 import math
 import re
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 from numba import njit
 
 from firmware_sim.config.errors import ConfigError
@@ -34,12 +32,8 @@ from ground_station.cli import main
 from ground_station.lab.campaign.results import read_results
 from ground_station.lab.campaign.runner import run_campaign
 
-_spec = importlib.util.spec_from_file_location(
-    "qftc_fuzz", Path(__file__).resolve().parents[1] / "benchmarks" / "fuzz.py"
-)
-fz = importlib.util.module_from_spec(_spec)
-sys.modules["qftc_fuzz"] = fz
-_spec.loader.exec_module(fz)
+fuzz_target = load_benchmark("fuzzing.target")
+CLASSES = load_benchmark("fuzzing.inputs").CLASSES
 
 HERE = __name__  # module:attribute names of the plug-ins below start with it
 ANGLES = ("phi_d", "theta_d", "psi_d")
@@ -404,12 +398,12 @@ def test_the_vehicle_fails_safe_when_a_plugin_commands_nan(tmp_path, monkeypatch
     doc = {"duration_s": 60.0, "controller": {"type": f"{HERE}:POISONED_PID", "gains": {"poison": 1}},
            "observer": {"type": "none"}, "reference": {"type": "hover", "position": [0.0, 0.0, 0.0]}}  # fmt: skip
     sc = parse_scenario(doc, "poisoned.toml")
-    monkeypatch.setattr(fz, "VehicleConfig", functools.partial(VehicleConfig, scenario=sc))
-    tg = fz.Target(log_dir=tmp_path, capture=True, rebuild=False)
+    monkeypatch.setattr(fuzz_target, "VehicleConfig", functools.partial(VehicleConfig, scenario=sc))
+    tg = fuzz_target.Target(log_dir=tmp_path, capture=True, rebuild=False)
     try:
         veh = tg.veh
         assert veh.params["TST_POISON"] == 1
-        assert tg.send(fz.CLASSES["COMMAND_LONG"](1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)) == []
+        assert tg.send(CLASSES["COMMAND_LONG"](1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)) == []
         assert tg.fly(3) == []
         assert veh.failsafe == "non-finite control input" and not veh.armed
         text = "".join(m.text for m in tg.replies("STATUSTEXT"))
@@ -418,8 +412,8 @@ def test_the_vehicle_fails_safe_when_a_plugin_commands_nan(tmp_path, monkeypatch
         assert [e["what"] for e in events if e["event"] == "failsafe"] == [
             "non-finite control input"
         ]
-        assert tg.send(fz.CLASSES["PARAM_SET"](1, 1, b"TST_POISON", 0.0, 6)) == []
-        assert tg.send(fz.CLASSES["COMMAND_LONG"](1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)) == []
+        assert tg.send(CLASSES["PARAM_SET"](1, 1, b"TST_POISON", 0.0, 6)) == []
+        assert tg.send(CLASSES["COMMAND_LONG"](1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)) == []
         assert tg.fly(200) == []
         assert veh.armed and veh.failsafe is None and np.isfinite(veh.sim.ctrl_p[0]).all()
     finally:

@@ -11,7 +11,6 @@ hence the generous start-up timeouts.
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import json
 import os
 import signal
@@ -24,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from benchmark_scripts import load_benchmark
 
 from firmware_sim.vehicle.config import VehicleConfig
 from firmware_sim.vehicle.core import SimVehicle
@@ -42,15 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 120.0  # a kernel recompile on a loaded 2-core machine
 
 
-def _load_flood() -> Any:
-    spec = importlib.util.spec_from_file_location("qftc_flood", ROOT / "benchmarks" / "flood.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-flood = _load_flood()
+flood = load_benchmark("flood")
 
 
 def free_port() -> int:
