@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from firmware_sim.fcs.plugin import ControllerPlugin, Gain
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_M
 from firmware_sim.model.dynamics import xdot
 
@@ -82,20 +83,20 @@ class AbsmcConfig:
         return p
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def sgn(s: float, delta: float) -> float:
     """Smooth sign of eq. 53."""
     return s / (abs(s) + delta)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def dsgn(s: float, delta: float) -> float:
     """Derivative of :func:`sgn` with respect to s."""
     a = abs(s) + delta
     return delta / (a * a)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def axis_law(
     a: int,
     p: float,
@@ -144,7 +145,7 @@ def axis_law(
     return acc
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def absmc_step(
     dt: float,
     y: np.ndarray,
@@ -364,7 +365,7 @@ def config_from_values(variant: str, values: Mapping[str, float]) -> AbsmcConfig
     )
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def absmc_controller_step(
     k: int,
     dt: float,

@@ -9,12 +9,13 @@ import math
 import numpy as np
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_KD, P_KP, P_WMAX
 
 _SQRT1_2 = math.sqrt(0.5)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def desat_gain(vec: np.ndarray, u: np.ndarray, umin: float, umax: float) -> float:
     """PX4 ``computeDesaturationGain``: the shift along vec that best removes saturation."""
     k_min = 0.0
@@ -33,7 +34,7 @@ def desat_gain(vec: np.ndarray, u: np.ndarray, umin: float, umax: float) -> floa
     return k_min + k_max
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def desaturate(u: np.ndarray, vec: np.ndarray, umin: float, umax: float, reduce_only: bool) -> None:
     """PX4 ``desaturateActuators`` (two passes, the second at half gain). ``reduce_only``: for the
     thrust column (positive here, Z up), never raise thrust to desaturate."""
@@ -55,7 +56,7 @@ _MIX_YAW = np.array([1.0, -1.0, 1.0, -1.0])
 _MIX_THRUST = np.array([1.0, 1.0, 1.0, 1.0])
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def allocate(
     thrust: float, torque: np.ndarray, airmode: int, u: np.ndarray, allocated: np.ndarray
 ) -> None:
@@ -99,7 +100,7 @@ def allocate(
     allocated[3] = 0.25 * (u[0] + u[1] + u[2] + u[3])
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def rotor_inputs(u: np.ndarray, P: np.ndarray, U: np.ndarray) -> None:
     """Eq. 2 for normalised rotor commands u_i = Omega_i^2 / Omega_max^2 (4) of the packed
     airframe P: U receives (U1 [N], U2 [N], U3 [N], U4 [N m])."""

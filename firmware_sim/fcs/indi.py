@@ -33,6 +33,7 @@ from firmware_sim.fcs.position_loop import (
     rate_setpoint,
     thrust_setpoint,
 )
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_B1, P_KD, P_KP, P_WMAX
 
 # ---- parameter vector layout: the outer loop's (fcs/position_loop.py), then INDI's ---------------
@@ -59,7 +60,7 @@ INTERNALS = (
 )  # fmt: skip
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def angular_acceleration(
     state: np.ndarray, j: int, rate: float, dt: float, coeffs: tuple, first: bool
 ) -> tuple[float, float]:
@@ -74,7 +75,7 @@ def angular_acceleration(
     return w_f, wd_f
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def indi_step(
     k: int,
     dt: float,

@@ -19,6 +19,7 @@ import scipy.linalg as sla
 from numba import njit
 
 from firmware_sim.fcs.plugin import Gain, ObserverContext, ObserverPlugin
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_G, P_M
 from firmware_sim.model.dynamics import FA_ROWS, VEL_ROWS, rk4_step, xdot
 
@@ -234,7 +235,7 @@ def kf_prepare(context: ObserverContext) -> np.ndarray:
 
 
 # ---- the compiled step --------------------------------------------------------------------------
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _start(y: np.ndarray, params: np.ndarray, state: np.ndarray, est: np.ndarray) -> None:
     """z_hat_0 = [y_0, 0, 0] and P_0 = diag(params[K_P0:]); rates zero."""
     for i in range(N_Z):
@@ -248,7 +249,7 @@ def _start(y: np.ndarray, params: np.ndarray, state: np.ndarray, est: np.ndarray
     state[S_FLAG] = 1.0
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _predict_covariance(params: np.ndarray, state: np.ndarray) -> None:
     """P^- = Phi P Phi^T + Q_d (eq. KF-6), in place, over Phi's nonzeros."""
     nnz = int(params[K_PHI + N_Z])
@@ -271,7 +272,7 @@ def _predict_covariance(params: np.ndarray, state: np.ndarray) -> None:
             state[S_P + j * N_Z + i] = s
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _predict_linear(u_prev: np.ndarray, params: np.ndarray, state: np.ndarray) -> None:
     """z^- = Phi z_hat + Gamma_d (U - U_hover) (eq. KF-5b): the hover linearisation, exact for
     U held over the step."""
@@ -289,7 +290,7 @@ def _predict_linear(u_prev: np.ndarray, params: np.ndarray, state: np.ndarray) -
         state[S_Z + i] = state[S_ZN + i]
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _gain(params: np.ndarray, state: np.ndarray) -> bool:
     """K^T = S^-1 H P^- with S = H P^- H^T + R (eq. KF-7) into S_KT, via the Cholesky factor of
     S; False if S is not positive definite."""
@@ -340,7 +341,7 @@ def _gain(params: np.ndarray, state: np.ndarray) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _update(y: np.ndarray, params: np.ndarray, state: np.ndarray) -> None:
     """z_hat += K (y - H z_hat^-) and the Joseph form P = (I - K H) P^- (I - K H)^T + K R K^T
     (eq. KF-8, KF-9), symmetric by construction, as ``T = P^- - K (H P^-)``,
@@ -375,7 +376,7 @@ def _update(y: np.ndarray, params: np.ndarray, state: np.ndarray) -> None:
             state[S_P + b * N_Z + a] = s
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def kf_step(
     k: int,
     dt: float,

@@ -9,8 +9,10 @@ import math
 import numpy as np
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
 
-@njit(cache=True)
+
+@njit(**JIT_OPTIONS)
 def lp2p_coeffs(cutoff_hz: float, dt: float) -> tuple[float, float, float, float, float]:
     """PX4 ``LowPassFilter2p`` (2nd-order Butterworth, bilinear) coefficients (b0, b1, b2, a1,
     a2) for a cutoff [Hz] at the tick dt [s]; a pass-through if the cutoff is <= 0 or at/above
@@ -26,7 +28,7 @@ def lp2p_coeffs(cutoff_hz: float, dt: float) -> tuple[float, float, float, float
     return b0, 2.0 * b0, b0, a1, a2
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def lp2p_reset(state: np.ndarray, i: int, sample: float, a1: float, a2: float) -> None:
     """Set the delay elements at ``state[i], state[i + 1]`` to the steady state for ``sample``."""
     d = 1.0 + a1 + a2
@@ -35,7 +37,7 @@ def lp2p_reset(state: np.ndarray, i: int, sample: float, a1: float, a2: float) -
     state[i + 1] = v
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def lp2p_apply(
     state: np.ndarray, i: int, x: float, b0: float, b1: float, b2: float, a1: float, a2: float
 ) -> float:

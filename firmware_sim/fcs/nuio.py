@@ -41,6 +41,7 @@ import scipy.linalg as sla
 from numba import njit
 
 from firmware_sim.fcs.lmi import N_FA, N_FS, N_XBAR, N_Y, DesignError, DesignResult
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.dynamics import linear_split, phi
 
 N_F = N_FA + N_FS  # 10 fault estimates
@@ -162,7 +163,7 @@ def discretise(
 
 
 # ---- compiled kernels ---------------------------------------------------------------------------
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def nuio_init(
     obs: np.ndarray,
     y0: np.ndarray,
@@ -191,7 +192,7 @@ def nuio_init(
         fdot_out[j] = 0.0
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def nuio_step(
     obs: np.ndarray,
     y: np.ndarray,
@@ -287,7 +288,7 @@ def pack_mats(gains: NuioGains) -> np.ndarray:
     )
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def nuio_hook_step(
     y: np.ndarray,
     u_prev: np.ndarray,
@@ -387,7 +388,7 @@ class Nuio:
         return self.xbar_hat.copy()
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def nuio_observer_step(
     k: int,
     dt: float,

@@ -43,6 +43,7 @@ from firmware_sim.fcs.position_loop import (
     thrust_setpoint,
 )
 from firmware_sim.fcs.position_loop import S_VEL_INT as S_VEL_INT  # the tests read it here
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_D, P_KD, P_KP, P_WMAX
 
 # ---- parameter vector layout (pack): the outer loop's (fcs/position_loop.py), then the rates ---
@@ -250,7 +251,7 @@ def torque_scales(P: np.ndarray) -> tuple[float, float, float, float]:
 # =================================================================================================
 # the step
 # =================================================================================================
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def pid_step(
     dt: float,
     y: np.ndarray,
@@ -403,7 +404,7 @@ def _check(values: Mapping[str, float]) -> tuple[str, str, str] | None:
     return None
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def pid_controller_step(
     k: int,
     dt: float,

@@ -23,6 +23,7 @@ from firmware_sim.fcs.quaternion import (
     qinv,
     qmul,
 )
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_G, P_KP, P_M, P_WMAX
 
 # ---- parameter vector layout: the outer loop's part -------------------------------------------
@@ -52,7 +53,7 @@ S_VEL_DOT = 7  # low-passed velocity derivative [m/s^2]
 N_OUTER_STATE = 10
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def constrain_xy(
     v0x: float, v0y: float, v1x: float, v1y: float, vmax: float
 ) -> tuple[float, float]:
@@ -77,7 +78,7 @@ def constrain_xy(
     return v0x + ux * s, v0y + uy * s
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def position_loop_reset(y: np.ndarray, state: np.ndarray) -> None:
     """First tick: the velocity integrals and derivative filter start at rest on measurement y."""
     for j in range(3):
@@ -86,7 +87,7 @@ def position_loop_reset(y: np.ndarray, state: np.ndarray) -> None:
         state[S_VEL_DOT + j] = 0.0
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def thrust_setpoint(
     dt: float,
     y: np.ndarray,
@@ -237,7 +238,7 @@ def thrust_setpoint(
     return tn, R, qd
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def rate_setpoint(y: np.ndarray, qd: np.ndarray, ref: np.ndarray, params: np.ndarray) -> np.ndarray:
     """PX4's quaternion attitude P (``AttitudeControl::update``): the Euler-angle rate setpoint
     [rad/s] (3) that steers the measured attitude y[0], y[2], y[4] to ``qd`` (overwritten), with
@@ -304,7 +305,7 @@ def rate_setpoint(y: np.ndarray, qd: np.ndarray, ref: np.ndarray, params: np.nda
     return eta_sp
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def desired_angles(R: np.ndarray, psi_sp: float, out: np.ndarray) -> None:
     """The desired roll and pitch [rad] of the attitude setpoint R (ZYX Euler angles) and the
     reference yaw into out[0:3] (every controller reports them first)."""

@@ -11,8 +11,10 @@ import math
 import numpy as np
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
 
-@njit(cache=True)
+
+@njit(**JIT_OPTIONS)
 def qmul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """Hamilton product ``out = a b`` (scalar first); out may not alias a or b."""
     out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
@@ -21,7 +23,7 @@ def qmul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def qinv(q: np.ndarray, out: np.ndarray) -> None:
     """Inverse of a unit quaternion (its conjugate)."""
     out[0] = q[0]
@@ -30,7 +32,7 @@ def qinv(q: np.ndarray, out: np.ndarray) -> None:
     out[3] = -q[3]
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def qcanonical(q: np.ndarray) -> None:
     """Make the first non-zero component positive, in place (PX4 ``canonical``)."""
     for i in range(4):
@@ -41,14 +43,14 @@ def qcanonical(q: np.ndarray) -> None:
             return
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def qnormalize(q: np.ndarray) -> None:
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     for j in range(4):
         q[j] /= n
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def qdcm_z(q: np.ndarray, out: np.ndarray) -> None:
     """Third column of the rotation matrix of q (body z in the inertial frame)."""
     a, b, c, d = q[0], q[1], q[2], q[3]
@@ -57,7 +59,7 @@ def qdcm_z(q: np.ndarray, out: np.ndarray) -> None:
     out[2] = a * a - b * b - c * c + d * d
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def qfrom_euler(phi: float, theta: float, psi: float, q: np.ndarray) -> None:
     """Quaternion of R = Rz(psi) Ry(theta) Rx(phi), the rotation of eq. 15 (body FLU to the
     Z-up inertial frame)."""
@@ -73,7 +75,7 @@ def qfrom_euler(phi: float, theta: float, psi: float, q: np.ndarray) -> None:
     q[3] = cr * cp * sy - sr * sp * cy
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def qfrom_dcm(R: np.ndarray, q: np.ndarray) -> None:
     """Quaternion of a rotation matrix (PX4 matrix library's ``Quaternion(Dcm)``)."""
     t = R[0, 0] + R[1, 1] + R[2, 2]
@@ -107,7 +109,7 @@ def qfrom_dcm(R: np.ndarray, q: np.ndarray) -> None:
         q[2] = (R[2, 1] + R[1, 2]) * t
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def qfrom_two_vectors(src: np.ndarray, dst: np.ndarray, q: np.ndarray) -> None:
     """Shortest-arc rotation taking src to dst (PX4's ``Quaternion(src, dst)``)."""
     cx = src[1] * dst[2] - src[2] * dst[1]

@@ -7,9 +7,10 @@ import numpy as np
 from numba import njit
 
 from firmware_sim.fcs.plugin import ObserverPlugin
+from firmware_sim.jit_options import JIT_OPTIONS
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def none_step(
     k: int,
     dt: float,
@@ -31,7 +32,7 @@ def none_step(
         est[j] = 0.0
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def oracle_step(
     k: int,
     dt: float,

@@ -7,10 +7,11 @@ import numpy as np
 from numba import njit
 
 from firmware_sim.fcs.plugin import ControllerPlugin
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_G, P_M
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def trim_step(
     k: int,
     dt: float,

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.errors import ParameterError
 
 # ---- packed parameter vector layout -------------------------------------------------------------
@@ -172,7 +173,7 @@ _UNITS = {
 }  # fmt: skip
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def mix(U: np.ndarray, P: np.ndarray, omega2: np.ndarray) -> None:
     """Inverse of eq. 2: rotor speeds squared [(rad/s)^2] for the inputs U = (U1..U4), unclipped."""
     s = U[0] / P[P_KP]
@@ -185,7 +186,7 @@ def mix(U: np.ndarray, P: np.ndarray, omega2: np.ndarray) -> None:
     omega2[3] = 0.25 * (s - y) + 0.5 * q
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def unmix(omega2: np.ndarray, P: np.ndarray, U: np.ndarray) -> None:
     """Eq. 2: inputs U = (U1 [N], U2 [N], U3 [N], U4 [N m]) from rotor speeds squared."""
     kp = P[P_KP]
@@ -196,7 +197,7 @@ def unmix(omega2: np.ndarray, P: np.ndarray, U: np.ndarray) -> None:
     U[3] = kd * (omega2[0] - omega2[1] + omega2[2] - omega2[3])
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def mix_saturate(
     U_cmd: np.ndarray, P: np.ndarray, omega: np.ndarray, U_out: np.ndarray, work: np.ndarray
 ) -> tuple[float, bool]:

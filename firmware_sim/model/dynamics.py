@@ -19,6 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_A1, P_B1, P_G, P_M
 
 N_STATE = 12
@@ -30,7 +31,7 @@ STATE_NAMES = ("phi", "phi_dot", "theta", "theta_dot", "psi", "psi_dot",
                "x", "x_dot", "y", "y_dot", "z", "z_dot")  # fmt: skip
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def xdot(
     x: np.ndarray, U: np.ndarray, omega_bar: float, acc: np.ndarray, P: np.ndarray, out: np.ndarray
 ) -> None:
@@ -86,7 +87,7 @@ def xdot(
     out[11] = a11 * x[11] - g + cphi * cth * u1m + acc[5]
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def rk4_step(
     x: np.ndarray,
     U: np.ndarray,
@@ -139,7 +140,7 @@ def linear_split(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def phi(
     x: np.ndarray,
     U: np.ndarray,

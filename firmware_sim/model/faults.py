@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.fault_kinds import (  # noqa: F401 (re-exported: the kinds' one table)
     ACTUATOR_CHANNELS,
     KIND_CODES,
@@ -245,7 +246,7 @@ class FaultSchedule:
         self._covered_k = k_end
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def weierstrass_nb(t: float) -> float:
     """Compiled W(t); same formula as :func:`weierstrass`."""
     s = 0.0
@@ -258,7 +259,7 @@ def weierstrass_nb(t: float) -> float:
     return s
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def eval_faults(
     k: int,
     dt: float,

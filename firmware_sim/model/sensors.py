@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
+
 #: state rows measured with a possible sensor fault f_s1..f_s6
 FS_ROWS = np.array([1, 3, 5, 7, 9, 11])
 
@@ -24,7 +26,7 @@ def sensor_matrices() -> tuple[np.ndarray, np.ndarray]:
     return C, Fs
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def measure(x: np.ndarray, f_s: np.ndarray, v: np.ndarray, y: np.ndarray) -> None:
     """Eq. 16 output: ``y = x + F_s f_s + v`` for one vehicle (x, v, y of length 12; f_s of 6)."""
     for i in range(12):

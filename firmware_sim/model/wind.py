@@ -16,6 +16,7 @@ import numpy as np
 import scipy.linalg as sla
 from numba import njit
 
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import (
     P_D,
     P_G,
@@ -284,7 +285,7 @@ class WindConfig:
 
 
 # ---- compiled kernels -------------------------------------------------------------------------
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def wind_output(s: np.ndarray, C: np.ndarray, blocks: np.ndarray, gust_out6: np.ndarray) -> None:
     """gust_out6 = C s: [u_g, v_g, w_g] [m/s] and [p_g, q_g, r_g] [rad/s], turbulence axes."""
     g0 = 0.0
@@ -310,7 +311,7 @@ def wind_output(s: np.ndarray, C: np.ndarray, blocks: np.ndarray, gust_out6: np.
     gust_out6[5] = g5
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def wind_advance(
     s: np.ndarray,
     z: np.ndarray,
@@ -347,7 +348,7 @@ def wind_advance(
     wind_output(s, C, blocks, gust_out6)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _run(
     s: np.ndarray,
     Z: np.ndarray,
@@ -364,7 +365,7 @@ def _run(
         wind_advance(s, Z[k - 1], Ad, Ld, blocks, C, out[k], scratch)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def wind_disturbance(
     gust6: np.ndarray,
     mean_wind3: np.ndarray,

@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from firmware_sim.fcs.plugin import N_CTRL_OUT, N_EST
+from firmware_sim.jit_options import JIT_OPTIONS
 from firmware_sim.model.airframe import P_B1, P_M, mix_saturate
 from firmware_sim.model.dynamics import rk4_step
 from firmware_sim.model.faults import eval_faults
@@ -91,7 +92,7 @@ FAIL_REASONS = {
 }
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _sense(k, kk, i, dt, xi, ft_i, fn_i, fh_i, fhs_i, U_sat, fa_acc, fa_inp, fs, mnoise, v, y):
     """1. sensor faults from the true velocities, then the measurement (eq. 16)."""
     eval_faults(k, dt, ft_i, fn_i, fh_i, fhs_i, U_sat, xi, fa_acc, fa_inp, fs, 1)
@@ -101,7 +102,7 @@ def _sense(k, kk, i, dt, xi, ft_i, fn_i, fh_i, fhs_i, U_sat, fa_acc, fa_inp, fs,
     measure(xi, fs, v, y)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _finite(a):
     for j in range(a.shape[0]):
         if not math.isfinite(a[j]):
@@ -109,7 +110,7 @@ def _finite(a):
     return True
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _actuate(
     k,
     kk,
@@ -433,7 +434,7 @@ def _run_chunk_impl(
 # whose noise and reference rows are passed. The per-vehicle values that pass between the stages
 # live in scratch arrays the Simulation owns; the arithmetic is the chunk kernel's own (the
 # helpers above), so a plug-in gives the same numbers compiled or not.
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def stage_sense(
     k, kk, dt, x, ftab, fnoise, fhold, fhold_set, mnoise, U_sat, fa_acc, fa_inp, fs, v, y, div_k
 ):
@@ -460,7 +461,7 @@ def stage_sense(
         )
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def stage_observe(
     k, dt, obs_fn, y, u_prev, om_prev, Pn, obs_params, obs_state, est, x, fa_prev, fs, div_k, fail
 ):
@@ -484,7 +485,7 @@ def stage_observe(
         check_estimate(k, i, est, div_k, fail)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def check_estimate(k, i, est, div_k, fail):
     """Stop vehicle i at tick k if its estimate vector is not finite."""
     if not _finite(est[i]):
@@ -492,7 +493,7 @@ def check_estimate(k, i, est, div_k, fail):
         fail[i] = FAIL_ESTIMATE
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def stage_control(
     k,
     kk,
@@ -538,7 +539,7 @@ def stage_control(
                 U_cmd[i, j] = 0.0
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def check_command(k, i, U_cmd, div_k, fail):
     """Stop vehicle i at tick k if its command is not finite."""
     if not _finite(U_cmd[i]):
@@ -546,7 +547,7 @@ def check_command(k, i, U_cmd, div_k, fail):
         fail[i] = FAIL_COMMAND
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def stage_actuate(
     k,
     kk,
@@ -663,5 +664,5 @@ def _renamed(f, name: str):
     return g
 
 
-run_chunk = njit(cache=True)(_renamed(_run_chunk_impl, "run_chunk_serial"))
-run_chunk_parallel = njit(cache=True, parallel=True)(_renamed(_run_chunk_impl, "run_chunk_par"))
+run_chunk = njit(**JIT_OPTIONS)(_renamed(_run_chunk_impl, "run_chunk_serial"))
+run_chunk_parallel = njit(**JIT_OPTIONS, parallel=True)(_renamed(_run_chunk_impl, "run_chunk_par"))

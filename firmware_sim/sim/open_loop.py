@@ -11,9 +11,10 @@ import numpy as np
 from numba import njit
 
 from firmware_sim.fcs.plugin import DESIRED_ANGLES, ControllerPlugin
+from firmware_sim.jit_options import JIT_OPTIONS
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def held_step(
     k: int,
     dt: float,
@@ -35,7 +36,7 @@ def held_step(
     out[2] = ref[15]
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def replay_step(
     k: int,
     dt: float,

@@ -17,13 +17,14 @@ from firmware_sim.fcs.reference.layout import (
     REF_YAW,
     FloatArray,
 )
+from firmware_sim.jit_options import JIT_OPTIONS
 
 MODE_HOLD, MODE_POS, MODE_VEL, MODE_ACC = 0, 1, 2, 3
 N_CH = 4  # x, y, z, yaw
 N_ST = 7  # per channel: r, r_dot (rate-limited target), y, y', y'', y''', y'''' (filter)
 
 
-@njit(cache=True)
+@njit(**JIT_OPTIONS)
 def _shaper_kernel(
     state: FloatArray,
     mode: NDArray[np.int64],
