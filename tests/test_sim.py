@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
+from firmware_sim.fcs.quaternion import qnormalize
 from firmware_sim.sim.simulation import Simulation
 
 # a short scenario with every random source active: wind, held fault noise on both sides,
@@ -152,3 +153,11 @@ def test_replaying_recorded_commands_reproduces_the_run(short):
     np.testing.assert_array_equal(rep.field("u"), ref.field("u"))
     with pytest.raises(ValueError, match="replay_inputs: got shape"):
         Simulation(short, replay_inputs=u_cmd[:10])
+
+
+def test_a_division_by_zero_in_the_core_gives_nan_rather_than_raising():
+    """JIT_OPTIONS' numpy error model: numba's default would raise ZeroDivisionError here and
+    stop the whole batch; NaN is what the per-vehicle divergence check catches."""
+    q = np.zeros(4)
+    qnormalize(q)
+    assert np.isnan(q).all()
