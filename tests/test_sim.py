@@ -161,3 +161,25 @@ def test_a_division_by_zero_in_the_core_gives_nan_rather_than_raising():
     q = np.zeros(4)
     qnormalize(q)
     assert np.isnan(q).all()
+
+
+def test_vehicle_k_flies_the_same_bits_alone_and_in_batches_of_7_and_1000():
+    """Scenario 3 (wind, uncertainty, every fault) for 1 s: seed 37 alone, at index 3 of a
+    batch of 7 (on the serial and on the multi-core kernel) and at index 37 of a batch of 1000
+    (the multi-core kernel, its default from PARALLEL_MIN_N vehicles)."""
+    sc = load_scenario(paper_scenario_path(3))
+    sc.duration_s = 1.0
+    alone = Simulation(sc, seeds=[37], log_every=0)
+    alone.run()
+    for seeds, i, parallel in (
+        (list(range(34, 41)), 3, False),
+        (list(range(34, 41)), 3, True),
+        (list(range(1000)), 37, None),
+    ):
+        batch = Simulation(sc, seeds=seeds, log_every=0, parallel=parallel)
+        batch.run()
+        case = (len(seeds), batch.parallel)
+        assert np.array_equal(batch.x[i], alone.x[0]), case
+        assert np.array_equal(batch.est[i], alone.est[0]), case
+        assert np.array_equal(batch.metrics[i], alone.metrics[0]), case
+    assert batch.parallel
