@@ -149,10 +149,16 @@ def load_campaign(path: str | Path) -> Campaign:
     return parse_campaign(doc, source, Path(path).resolve().parent)
 
 
-def _read_scenario_doc(path: str, base_dir: Path, source: str, key: str) -> tuple:
-    """A scenario entry's document. Input paths are read-only: ``paper:N``, or a file relative
-    to the campaign file's folder (``..`` allowed) or absolute; symlinks are followed; ``~``
-    and ``$VARS`` are not expanded; it must be a regular TOML file (docs/campaigns.md)."""
+def read_scenario_doc(
+    path: Any, base_dir: Path, source: str, key: str
+) -> tuple[dict[str, Any], str, int | None]:
+    """A scenario entry's document, its file and its paper number (``paper:N`` or the shipped
+    file), for the campaign and the tune readers. Input paths are read-only: ``paper:N``, or a
+    file relative to the reading file's folder (``..`` allowed) or absolute; symlinks are
+    followed; ``~`` and ``$VARS`` are not expanded; it must be a regular TOML file
+    (docs/campaigns.md). Errors name ``source`` and ``key``."""
+    if not isinstance(path, str) or not path:
+        raise ConfigError(source, key, f"got {path!r}", "a scenario path or paper:N")
     if path.startswith("paper:"):
         n_txt = path[len("paper:") :]
         if not n_txt.isdigit() or int(n_txt) not in PAPER_SCENARIOS:
@@ -203,9 +209,7 @@ def _parse_scenarios(doc: dict, source: str, base_dir: Path) -> list[ScenarioEnt
             raise ConfigError(source, key, f"got {e!r}", "a path string or a table")
         check_keys(e, SCENARIO_ENTRY_KEYS, source, f"{key}.")
         path = e.get("path")
-        if not isinstance(path, str) or not path:
-            raise ConfigError(source, f"{key}.path", f"got {path!r}", "a scenario path or paper:N")
-        sdoc, file, paper_n = _read_scenario_doc(path, base_dir, source, f"{key}.path")
+        sdoc, file, paper_n = read_scenario_doc(path, base_dir, source, f"{key}.path")
         sets = e.get("set", {})
         if not isinstance(sets, dict):
             raise ConfigError(source, f"{key}.set", f"got {sets!r}", "a table of scenario keys")

@@ -13,17 +13,15 @@ from typing import Any
 
 from firmware_sim.config.controller import load_gains_file, resolve_controller
 from firmware_sim.config.errors import ConfigError
-from firmware_sim.config.files import read_data_file, read_toml
+from firmware_sim.config.files import read_toml
 from firmware_sim.config.gains import parse_gains
 from firmware_sim.config.keys import check_keys
 from firmware_sim.config.scenario import (
-    PAPER_SCENARIOS,
     Scenario,
-    paper_scenario_path,
     parse_scenario,
 )
 from firmware_sim.fcs.plugin import ControllerPlugin, Gain
-from ground_station.lab.campaign.reader import deep_merge, parse_seed_spec
+from ground_station.lab.campaign.reader import deep_merge, parse_seed_spec, read_scenario_doc
 from ground_station.lab.metrics import QUANTITIES
 
 TOP_KEYS = {
@@ -180,28 +178,6 @@ def _num(d: dict, key: str, source: str, path: str, default: float, lo: float = 
     return float(v)
 
 
-def _scenario_doc(path: Any, base_dir: Path, source: str, key: str) -> tuple[dict, str, int | None]:
-    """A scenario entry's document, its file and its paper number (``paper:N`` or the shipped
-    file)."""
-    if not isinstance(path, str) or not path:
-        raise ConfigError(source, key, f"got {path!r}", "a scenario path or paper:N")
-    if path.startswith("paper:"):
-        n_txt = path[len("paper:") :]
-        if not n_txt.isdigit() or int(n_txt) not in PAPER_SCENARIOS:
-            raise ConfigError(source, key, f"got {path!r}", "paper:1, paper:2 or paper:3")
-        file = paper_scenario_path(int(n_txt))
-    else:
-        file = Path(path)
-        file = (file if file.is_absolute() else base_dir / file).resolve()
-    n = next((k for k in PAPER_SCENARIOS if file == paper_scenario_path(k)), None)
-    try:
-        read_data_file(file)
-        doc, fsource = read_toml(file)
-    except ConfigError as e:
-        raise ConfigError(source, key, f"cannot read {path!r}: {e}", "a scenario file") from None
-    return doc, fsource, n
-
-
 def _parse_scenarios(
     raw: Any, controller: str, source: str, base_dir: Path
 ) -> tuple[TrainScenario, ...]:
@@ -216,7 +192,7 @@ def _parse_scenarios(
         if not isinstance(e, dict):
             raise ConfigError(source, key, f"got {e!r}", "a path string or a table")
         check_keys(e, SCENARIO_KEYS, source, f"{key}.")
-        doc, fsource, paper_n = _scenario_doc(e.get("path"), base_dir, source, f"{key}.path")
+        doc, fsource, paper_n = read_scenario_doc(e.get("path"), base_dir, source, f"{key}.path")
         sets = e.get("set", {})
         if not isinstance(sets, dict):
             raise ConfigError(source, f"{key}.set", f"got {sets!r}", "a table of scenario keys")
