@@ -175,8 +175,14 @@ def open_transport(
             t = UdpTransport.open(
                 ("127.0.0.1", 0), spec["addr"], learn_partner=False, rcvbuf=GCS_RCVBUF_BYTES
             )
-        elif role == "gcs":
-            t = UdpTransport.open(spec["addr"], None, learn_partner=True, rcvbuf=GCS_RCVBUF_BYTES)
+        elif role == "gcs":  # bound where vehicles send: reply to the one we talk to
+            t = UdpTransport.open(
+                spec["addr"],
+                None,
+                learn_partner=True,
+                rcvbuf=GCS_RCVBUF_BYTES,
+                learn_sysid=int(vehicle) if vehicle.isdigit() else None,
+            )
         else:
             local = bind or spec["bind"] or ("127.0.0.1", 0)
             t = UdpTransport.open(local, spec["addr"], learn_partner=True)

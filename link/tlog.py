@@ -46,6 +46,16 @@ def split_frames(data: bytes) -> list[bytes]:
     return frames
 
 
+def frame_sysid(data: bytes | bytearray) -> int | None:
+    """The sender's system id in the header of the MAVLink packet that starts ``data``
+    (MAVLink 2: byte 5, MAVLink 1: byte 3), or None when ``data`` does not start with one."""
+    if len(data) >= 6 and data[0] == MAGIC_V2:
+        return int(data[5])
+    if len(data) >= 4 and data[0] == MAGIC_V1:
+        return int(data[3])
+    return None
+
+
 def tlog_write(fh: BinaryIO, data: bytes, t_unix_s: float) -> int:
     """Append ``.tlog`` records: for each packet in ``data``, a uint64 big-endian timestamp [us
     since the Unix epoch] followed by the raw packet (QGroundControl's and pymavlink's format).

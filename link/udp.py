@@ -22,6 +22,8 @@ import socket
 import time
 from typing import Any
 
+from link.tlog import frame_sysid
+
 __all__ = ["GCS_RCVBUF_BYTES", "Addr", "UdpEndpoint", "UdpTransport", "free_port"]
 
 Addr = tuple[str, int]
@@ -33,6 +35,8 @@ MAX_DATAGRAM = 65507
 #: thread held up that long on a loaded machine lost telemetry. The kernel caps the request at
 #: net.core.rmem_max (4 MiB on common distributions)
 GCS_RCVBUF_BYTES = 4 * 1024 * 1024
+#: a link is believed lost when nothing arrived for this long [s] (UdpTransport.alive)
+ALIVE_TIMEOUT_S = 3.0
 
 
 def _host(h: str | None) -> str:
@@ -63,6 +67,10 @@ class UdpEndpoint:
             remote.
         rcvbuf: the socket receive buffer to ask for [bytes] (SO_RCVBUF; the kernel may grant
             less); None: the system's default.
+        learn_sysid: with ``learn_partner``, once a datagram whose first packet comes from
+            this MAVLink system arrived, learn only from such datagrams (before that, from any).
+            Where several vehicles send to one port (PX4 SITL's instances all send to 14550),
+            replies then go to the vehicle they are meant for.
 
     ``stats``: ``sent``, ``received`` (datagrams), ``bytes_sent``, ``bytes_received``,
     ``send_errors`` (datagrams dropped by a failed send), ``no_remote`` (sends dropped because
@@ -76,6 +84,7 @@ class UdpEndpoint:
         learn_partner: bool = True,
         *,
         rcvbuf: int | None = None,
+        learn_sysid: int | None = None,
     ) -> None:
         host, port = _host(bind[0]), int(bind[1])
         family = socket.AF_INET6 if ":" in host else socket.AF_INET
@@ -93,6 +102,8 @@ class UdpEndpoint:
             ) from e
         self._remote: Addr | None = (_host(remote[0]), int(remote[1])) if remote else None
         self._learn = bool(learn_partner)
+        self._learn_sysid = learn_sysid
+        self._sysid_heard = False
         self._learned = False
         self.stats: dict[str, int] = {
             "sent": 0,
@@ -187,8 +198,18 @@ class UdpEndpoint:
             self.stats["received"] += 1
             self.stats["bytes_received"] += len(data)
         if out and self._learn:
-            self._remote = out[-1][1]
-            self._learned = True
+            src = None
+            if self._learn_sysid is not None:
+                src = next(
+                    (a for d, a in reversed(out) if frame_sysid(d) == self._learn_sysid), None
+                )
+            if src is not None:
+                self._sysid_heard = True
+            elif not self._sysid_heard:  # until that system is heard: the last sender
+                src = out[-1][1]
+            if src is not None:
+                self._remote = src
+                self._learned = True
         return out
 
     def fileno(self) -> int:
@@ -231,7 +252,7 @@ class UdpTransport:
     ``stats`` is the endpoint's counters plus ``reliable_sent``.
     """
 
-    def __init__(self, endpoint: UdpEndpoint, *, alive_timeout_s: float = 3.0) -> None:
+    def __init__(self, endpoint: UdpEndpoint, *, alive_timeout_s: float = ALIVE_TIMEOUT_S) -> None:
         self.endpoint = endpoint
         self.alive_timeout_s = float(alive_timeout_s)
         self._last_rx: float | None = None
@@ -245,12 +266,13 @@ class UdpTransport:
         remote: Addr | None = None,
         *,
         learn_partner: bool = True,
-        alive_timeout_s: float = 3.0,
+        alive_timeout_s: float = ALIVE_TIMEOUT_S,
         rcvbuf: int | None = None,
+        learn_sysid: int | None = None,
     ) -> UdpTransport:
         """Bind a new :class:`UdpEndpoint` (receive buffer ``rcvbuf`` bytes, None: the
-        system's) and wrap it."""
-        endpoint = UdpEndpoint(bind, remote, learn_partner, rcvbuf=rcvbuf)
+        system's; ``learn_sysid``: see there) and wrap it."""
+        endpoint = UdpEndpoint(bind, remote, learn_partner, rcvbuf=rcvbuf, learn_sysid=learn_sysid)
         return cls(endpoint, alive_timeout_s=alive_timeout_s)
 
     def send(self, data: bytes, *, reliable: bool = False) -> None:

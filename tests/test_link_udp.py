@@ -67,6 +67,53 @@ def test_latest_sender_becomes_the_remote():
         assert vehicle.remote == b.local_address
 
 
+def test_a_ground_station_learns_the_address_of_the_vehicle_it_talks_to():
+    """Three vehicles send to one ground-station port (as PX4 SITL's instances send to 14550):
+    the station of vehicle 2 replies to vehicle 2, whoever sent last; before vehicle 2 is heard,
+    it learns from any sender."""
+    hb = make("HEARTBEAT", defaults=True, type=2, autopilot=12, system_status=4)
+    heartbeat = {n: Codec(n, 1).encode(hb) for n in (1, 2, 3)}
+    with (
+        UdpEndpoint((LOOP, 0), learn_sysid=2) as gcs,
+        UdpEndpoint((LOOP, 0)) as v1,
+        UdpEndpoint((LOOP, 0)) as v2,
+        UdpEndpoint((LOOP, 0)) as v3,
+    ):
+        for v in (v1, v2, v3):
+            v.remote = gcs.local_address
+        v1.send(heartbeat[1])
+        _recv(gcs)
+        assert gcs.remote == v1.local_address  # vehicle 2 not heard yet: the last sender
+        v2.send(heartbeat[2])
+        v3.send(heartbeat[3])
+        _recv(gcs, 2)
+        assert gcs.remote == v2.local_address
+        v1.send(b"not mavlink")
+        v3.send(heartbeat[3])
+        _recv(gcs, 2)
+        assert gcs.remote == v2.local_address
+        gcs.send(b"for vehicle 2")
+        ((data, _),) = _recv(v2)
+        assert data == b"for vehicle 2"
+    # the ground station's transport of vehicle 2 (what Vehicle.connect(url, sysid=2) opens)
+    port = free_port()
+    with (
+        open_transport(f"udp://{LOOP}:{port}", role="gcs", vehicle="2") as t,
+        UdpEndpoint((LOOP, 0), remote=(LOOP, port)) as v2,
+        UdpEndpoint((LOOP, 0), remote=(LOOP, port)) as v3,
+    ):
+        v2.send(heartbeat[2])
+        v3.send(heartbeat[3])
+        deadline = time.monotonic() + TIMEOUT_S
+        got: list[bytes] = []
+        while len(got) < 2 and time.monotonic() < deadline:
+            select.select([t.fileno()], [], [], 0.1)
+            got += t.recv_all()
+        t.send(b"for vehicle 2")
+        ((data, _),) = _recv(v2)
+        assert data == b"for vehicle 2"
+
+
 def test_no_learning_when_disabled():
     with (
         UdpEndpoint((LOOP, 0), remote=(LOOP, 9), learn_partner=False) as fixed,

@@ -28,6 +28,17 @@ from firmware_sim.vehicle.core import SimVehicle
 from firmware_sim.vehicle.mavlink.node import MavNode
 from firmware_sim.vehicle.statelog import STATE_EXTRA, write_block
 from link.dialect import MAV_CMD_MISSION_START, MAV_SEVERITY_WARNING
+from link.px4_ports import (
+    API_BIND_BASE,
+    API_PORT,
+    GCS_BIND_BASE,
+    GCS_PORT,
+    MAX_INSTANCE,
+    MAX_SYSID,
+    SHARED_API_FROM,
+    SHARED_API_PORT,
+    instance_ports,
+)
 
 #: the one-line description of the program (``--help``)
 DESCRIPTION = (
@@ -41,11 +52,21 @@ def configure_parser(p: Any) -> None:
     p.add_argument("--scenario", help="scenario TOML (default: hover at the origin, no wind)")
     p.add_argument("--seed", type=int, help="seed (default: the scenario's)")
     p.add_argument("--speed", default="1", help="1 (real time), a factor, or max")
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
-    p.add_argument("--gcs-udp", default="127.0.0.1:14550", help="GCS link sends to HOST:PORT")
-    p.add_argument("--api-udp", default="127.0.0.1:14540", help="API link sends to HOST:PORT")
-    p.add_argument("--bind-gcs", default="18570", help="GCS link binds [HOST:]PORT")
-    p.add_argument("--bind-api", default="14580", help="API link binds [HOST:]PORT")
+    p.add_argument(
+        "-i",
+        "--instance",
+        type=int,
+        default=0,
+        metavar="N",
+        help=f"PX4 SITL instance N (as px4 -i N; 0..{MAX_INSTANCE}): system id N+1, the GCS link "
+        f"binds {GCS_BIND_BASE}+N, the API link binds {API_BIND_BASE}+N and sends to "
+        f"{API_PORT}+N ({SHARED_API_PORT} from N = {SHARED_API_FROM}); the flags below override",
+    )
+    p.add_argument("--sysid", type=int, help="MAVLink system id (default: instance + 1)")
+    p.add_argument("--gcs-udp", help=f"GCS link sends to HOST:PORT (default 127.0.0.1:{GCS_PORT})")
+    p.add_argument("--api-udp", help="API link sends to HOST:PORT (default: the instance's)")
+    p.add_argument("--bind-gcs", help="GCS link binds [HOST:]PORT (default: the instance's)")
+    p.add_argument("--bind-api", help="API link binds [HOST:]PORT (default: the instance's)")
     p.add_argument("--bind-host", default="127.0.0.1", help="host to bind (default 127.0.0.1)")
     p.add_argument("--no-api", action="store_true", help="no API link")
     p.add_argument("--log", metavar="DIR", help="write vehicle.tlog, state.bin, events.jsonl")
@@ -112,15 +133,22 @@ def config_from_args(args: Any) -> VehicleConfig:
         if len(parts) != 3:
             raise ValueError("--home: expected LAT,LON,ALT")
         home = (parts[0], parts[1], parts[2])
+    ports = instance_ports(getattr(args, "instance", 0))
+    if args.sysid is not None and not 1 <= args.sysid <= MAX_SYSID:
+        raise ValueError(f"--sysid {args.sysid}: expected 1..{MAX_SYSID} (PX4's MAV_SYS_ID range)")
     return VehicleConfig(
         scenario=load_scenario(args.scenario) if args.scenario else None,
         seed=args.seed,
         speed=parse_speed(args.speed),
-        sysid=args.sysid,
-        gcs_udp=parse_hostport(args.gcs_udp),
-        api_udp=None if args.no_api else parse_hostport(args.api_udp),
-        bind_gcs=parse_hostport(args.bind_gcs, args.bind_host),
-        bind_api=None if args.no_api else parse_hostport(args.bind_api, args.bind_host),
+        sysid=ports.sysid if args.sysid is None else args.sysid,
+        gcs_udp=parse_hostport(args.gcs_udp or f"127.0.0.1:{ports.gcs_remote}"),
+        api_udp=None
+        if args.no_api
+        else parse_hostport(args.api_udp or f"127.0.0.1:{ports.api_remote}"),
+        bind_gcs=parse_hostport(args.bind_gcs or str(ports.gcs_bind), args.bind_host),
+        bind_api=None
+        if args.no_api
+        else parse_hostport(args.bind_api or str(ports.api_bind), args.bind_host),
         log_dir=Path(args.log) if args.log else None,
         ulog=bool(getattr(args, "ulog", False)),
         signing_key=read_signing_key(args.signing_key) if args.signing_key else None,

@@ -11,9 +11,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from firmware_sim.config.scenario import Scenario, parse_scenario
+from link.px4_ports import instance_ports
 
 #: default home when --home is not given: PX4 SITL's (Zurich) [deg, deg, m AMSL]
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+_INSTANCE_0 = instance_ports(0)
 
 
 def parse_speed(s: str | float) -> float:
@@ -70,17 +72,18 @@ def default_scenario() -> Scenario:
 @dataclass
 class VehicleConfig:
     """Everything ``quadftc vehicle`` takes. Ports: the GCS link binds ``bind_gcs`` and sends to
-    ``gcs_udp``; the API link binds ``bind_api`` and sends to ``api_udp`` (PX4 SITL's layout).
+    ``gcs_udp``; the API link binds ``bind_api`` and sends to ``api_udp`` (PX4 SITL's layout; the
+    defaults are instance 0's, :func:`link.px4_ports.instance_ports`).
     A port of 0 binds an ephemeral port; ``None`` disables that link."""
 
     scenario: Scenario | None = None
     seed: int | None = None
     speed: float = 1.0
-    sysid: int = 1
-    gcs_udp: tuple[str, int] | None = ("127.0.0.1", 14550)
-    api_udp: tuple[str, int] | None = ("127.0.0.1", 14540)
-    bind_gcs: tuple[str, int] | None = ("127.0.0.1", 18570)
-    bind_api: tuple[str, int] | None = ("127.0.0.1", 14580)
+    sysid: int = _INSTANCE_0.sysid
+    gcs_udp: tuple[str, int] | None = ("127.0.0.1", _INSTANCE_0.gcs_remote)
+    api_udp: tuple[str, int] | None = ("127.0.0.1", _INSTANCE_0.api_remote)
+    bind_gcs: tuple[str, int] | None = ("127.0.0.1", _INSTANCE_0.gcs_bind)
+    bind_api: tuple[str, int] | None = ("127.0.0.1", _INSTANCE_0.api_bind)
     log_dir: Path | None = None
     #: with ``log_dir``: also write the state log as ULog (``state.ulg``) as the vehicle flies
     ulog: bool = False

@@ -42,6 +42,7 @@ from link.dialect import (
     MAVLINK_MSG_ID_VFR_HUD,
     MAVLINK_MSG_ID_VIBRATION,
 )
+from link.px4_ports import MAX_SYSID
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_DL_LOSS_T", "int", 10, 1, 300, "s", "GCS heartbeat loss: hold after"),
     ParamSpec("QFTC_DLL_LAND_T", "float", 10.0, 0.0, 300.0, "s", "then land after further"),
     ParamSpec("QFTC_MAX_TILT", "float", 0.6, 0.1, 1.2, "rad", "mission feasibility tilt limit"),
-    ParamSpec("MAV_SYS_ID", "int", 1, 1, 250, "", "MAVLink system id (read-only: --sysid)", True),
+    ParamSpec(
+        "MAV_SYS_ID", "int", 1, 1, MAX_SYSID, "", "MAVLink system id (read-only: --sysid)", True
+    ),
     *(ParamSpec(*row) for row in PX4_PARAMS),
     *(
         ParamSpec(p, "float", hz, 0.0, 500.0, "Hz", f"{name} stream rate (0 = off)")

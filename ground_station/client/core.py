@@ -33,15 +33,16 @@ from link.dialect import (
 )
 from link.impair import ImpairedTransport
 from link.open import open_transport
+from link.px4_ports import GCS_PORT, GCS_SYSID
 from link.tlog import tlog_write
 
 log = logging.getLogger(__name__)
 mav = dialect()
 
 #: where the ground station listens by default (QGroundControl's port)
-DEFAULT_URL = "udp://127.0.0.1:14550"
-#: our MAVLink ids: QGroundControl's system id (a convention, no MAVLink enum) and component
-GCS_SYSID, GCS_COMPID = 255, MAV_COMP_ID_MISSIONPLANNER
+DEFAULT_URL = f"udp://127.0.0.1:{GCS_PORT}"
+#: our MAVLink component (GCS_SYSID, QGroundControl's system id, is in link.px4_ports)
+GCS_COMPID = MAV_COMP_ID_MISSIONPLANNER
 #: the vehicle's component (its autopilot)
 VEHICLE_COMPID = MAV_COMP_ID_AUTOPILOT1
 #: a command (or request) is re-sent this often until answered [s of wall time]. Short enough

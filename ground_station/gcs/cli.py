@@ -103,11 +103,17 @@ def configure_gcs(gp: argparse.ArgumentParser) -> None:
         cmd_watch,
         "live display: mode, attitude, position, faults, link, rtf",
         "quadftc gcs watch --duration 10",
+        "quadftc gcs watch --all                   # every vehicle sending to 14550",
         "quadftc gcs watch --url zenoh://tcp/127.0.0.1:7447 --all   # every Zenoh vehicle",
     )
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--rate", type=float, default=5.0, help="refreshes per second")
-    p.add_argument("--all", action="store_true", help="Zenoh: every vehicle, with liveliness")
+    p.add_argument(
+        "--all",
+        action="store_true",
+        help="every vehicle, one line each: all that send to the udp:// port (by system id, as "
+        "QGC sees a PX4 fleet) or all of a Zenoh session (with liveliness)",
+    )
     p.add_argument(
         "--rerun", nargs="?", const="", metavar="FILE.rrd",
         help="also stream to Rerun's viewer, or to FILE.rrd (pip install 'quadftc[rerun]')",

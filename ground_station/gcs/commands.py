@@ -23,7 +23,6 @@ from firmware_sim.model.fault_kinds import KIND_PARAMS
 from ground_station.client import (
     DEFAULT_URL,
     GCS_COMPID,
-    GCS_SYSID,
     CommandRejected,
     ConnectionTimeout,
     FaultRejected,
@@ -43,9 +42,8 @@ from ground_station.gcs.display import (
     redraw,
     render_status,
 )
+from ground_station.gcs.fleet import open_fleet
 from ground_station.lazy import Lazy
-from link.codec import Codec
-from link.open import open_transport, parse_url
 
 #: where a one-shot ``quadftc gcs`` command goes when another ground station holds
 #: udp://127.0.0.1:14550: the vehicle's API port (PX4 SITL's 14580), from an ephemeral port
@@ -208,14 +206,9 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
 
 def _watch_fleet(args: argparse.Namespace) -> int:
-    """``watch --all`` over Zenoh: every vehicle, with its liveliness."""
-    args.url = args.url or DEFAULT_URL
-    spec = parse_url(args.url)
-    if spec["kind"] != "zenoh":
-        raise ValueError(f"{args.url}: --all needs a zenoh:// URL (UDP has one vehicle per port)")
-    url = args.url if spec["vehicle"] is None else _strip_vehicle(args.url)
-    t = open_transport(url, role="gcs", vehicle="*")
-    codecs: dict[str, Codec] = {}
+    """``watch --all``: every vehicle of a Zenoh session or that sends to a UDP port, one line
+    each (:mod:`ground_station.gcs.fleet`)."""
+    fleet = open_fleet(args.url or DEFAULT_URL, GCS_COMPID)
     state: dict[str, dict[str, Any]] = {}
     gone_at: dict[str, float] = {}
     out = sys.stdout
@@ -225,23 +218,12 @@ def _watch_fleet(args: argparse.Namespace) -> int:
     last_plain = 0.0
     try:
         while end is None or time.monotonic() < end:
-            if hasattr(t, "wait"):
-                t.wait(0.05)
-            for vid, data in t.recv_from(5000):
-                c = codecs.setdefault(vid, Codec(GCS_SYSID, GCS_COMPID))
-                st = state.setdefault(vid, {"rx": 0})
-                for m in c.parse(data):
-                    st[m.get_type()] = m
-                    st["rx"] += 1
-                    st["t_rx"] = time.monotonic()
-            present = set(t.present())
-            for vid in list(state):
-                if vid not in present and vid not in gone_at:
-                    gone_at[vid] = time.monotonic()
-                elif vid in present:
+            present = fleet.poll(state, 0.05)
+            for vid in state:
+                if vid not in present:
+                    gone_at.setdefault(vid, time.monotonic())
+                else:
                     gone_at.pop(vid, None)
-            for vid in present:
-                state.setdefault(vid, {"rx": 0})
             now = time.monotonic()
             if now - last_draw < 0.2:
                 continue
@@ -254,14 +236,8 @@ def _watch_fleet(args: argparse.Namespace) -> int:
                 out.write("\n".join(rows) + "\n")
                 out.flush()
     finally:
-        t.close()
+        fleet.close()
     return EXIT_OK
-
-
-def _strip_vehicle(url: str) -> str:
-    base, sep, query = url.partition("?")
-    parts = base.split("/")
-    return "/".join(parts[:-1]) + (sep + query if sep else "")
 
 
 # ---- commands ------------------------------------------------------------------------------------

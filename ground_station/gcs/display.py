@@ -197,11 +197,12 @@ def fleet_table(
     gone_at: Mapping[str, float],
     now: float,
 ) -> list[str]:
-    """The rows of ``watch --all``: per vehicle key, its liveliness (``GONE (Ns)`` since it
+    """The rows of ``watch --all``: per vehicle key (a Zenoh vehicle name, or a UDP vehicle's
+    system id; numbers in numeric order), its liveliness (``GONE (Ns)`` since it
     left), mode, armed, simulation time, NED position and real-time factor, from ``state``
     (vehicle key -> latest message by type)."""
     rows = ["vehicle  alive  mode           armed  t_sim     N       E       D     rtf"]
-    for vid in sorted(state):
+    for vid in sorted(state, key=lambda v: (not v.isdigit(), int(v) if v.isdigit() else 0, v)):
         st = state[vid]
         hb, lp, ls = (
             st.get("HEARTBEAT"),
