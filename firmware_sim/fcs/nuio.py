@@ -79,7 +79,9 @@ DEFAULT_DERIV_TAU = 0.02
 class NuioGains:
     """Everything a compiled loop needs for one observer design (shared by all vehicles).
 
-    K (22x86): packed [Md | Gd | Nd | Ld0 | Ld1 | H | Nd1].
+    K (22x86): packed [Md | Gd | Nd | Ld0 | Ld1 | H | Nd1]; KT (86x22): the same transposed
+    and C-contiguous, as the compiled steps read it (a column of K is a contiguous row of KT, so
+    the products run across the 22 rows at once, in SIMD, with each sum in the same order).
     cfg (3): [a, a/dt, phi_corr]: the rate filter's coefficients and 1.0 when the Phi
     predictor-corrector (first-order hold of Phi) is on, 0.0 for a plain ZOH of Phi.
     P_nom (32): packed nominal airframe; A (12x12), B (12x4): its split (eq. 16).
@@ -87,6 +89,7 @@ class NuioGains:
     """
 
     K: np.ndarray
+    KT: np.ndarray
     cfg: np.ndarray
     P_nom: np.ndarray
     A: np.ndarray
@@ -152,6 +155,7 @@ def discretise(
     A, B = linear_split(P_nom)
     return NuioGains(
         K=np.ascontiguousarray(K),
+        KT=np.ascontiguousarray(K.T),
         cfg=np.array([a, a / dt, 1.0 if phi_hold == "foh" else 0.0]),
         P_nom=P_nom,
         A=np.ascontiguousarray(A),
@@ -167,7 +171,7 @@ def discretise(
 def nuio_init(
     obs: np.ndarray,
     y0: np.ndarray,
-    K: np.ndarray,
+    KT: np.ndarray,
     xbar_hat_out: np.ndarray,
     fdot_out: np.ndarray,
 ) -> None:
@@ -180,7 +184,7 @@ def nuio_init(
     for i in range(N_XBAR):
         s = 0.0
         for j in range(N_Y):
-            s += K[i, K_H + j] * y0[j]
+            s += KT[K_H + j, i] * y0[j]
         base = y0[i] if i < N_Y else 0.0
         obs[S_Z + i] = base - s
         xbar_hat_out[i] = base
@@ -201,7 +205,7 @@ def nuio_step(
     P_nom: np.ndarray,
     A: np.ndarray,
     B: np.ndarray,
-    K: np.ndarray,
+    KT: np.ndarray,
     cfg: np.ndarray,
     xbar_hat_out: np.ndarray,
     fdot_out: np.ndarray,
@@ -216,7 +220,8 @@ def nuio_step(
         U_prev: inputs (U1 [N], U2 [N], U3 [N], U4 [N m]) applied over the last step (4).
         omega_bar_prev: Omega bar (eq. 3) [rad/s] over the last step.
         P_nom, A, B: nominal packed airframe and its split (``NuioGains``).
-        K: packed gains (22 x 86). cfg: [a, a/dt, phi_corr] (``NuioGains.cfg``).
+        KT: the packed gains transposed (86 x 22, ``NuioGains.KT``). cfg: [a, a/dt,
+            phi_corr] (``NuioGains.cfg``).
         xbar_hat_out: receives [x_hat (12), f_hat_a (4), f_hat_s (6)] at this tick (22).
         fdot_out: receives [d/dt f_hat_a (4), d/dt f_hat_s (6)] (10), filtered.
         scratch: float64 work array of at least SCRATCH_SIZE.
@@ -238,15 +243,19 @@ def nuio_step(
         v[K_LD0 + j] = obs[S_Y + j]
         v[K_LD1 + j] = y[j]
     # predictor: z_k = Md z + Gd U + Nd Phi_0 + Ld0 y_{k-1} + Ld1 y_k ; xbar_hat_k = z_k + H y_k
+    # column by column: each row's sum runs over j in order, as a dot product would
     for i in range(N_XBAR):
-        s = 0.0
-        for j in range(_N_IN):
-            s += K[i, j] * v[j]
-        znew[i] = s
-        h = s
-        for j in range(N_Y):
-            h += K[i, K_H + j] * y[j]
-        xbar_hat_out[i] = h
+        znew[i] = 0.0
+    for j in range(_N_IN):
+        vj = v[j]
+        for i in range(N_XBAR):
+            znew[i] += KT[j, i] * vj
+    for i in range(N_XBAR):
+        xbar_hat_out[i] = znew[i]
+    for j in range(N_Y):
+        yj = y[j]
+        for i in range(N_XBAR):
+            xbar_hat_out[i] += KT[K_H + j, i] * yj
     if cfg[2] != 0.0:
         # corrector: Phi linear over the step, z_k += Nd1 (Phi(x_hat_k, U_{k-1}) - Phi_0)
         phi(xbar_hat_out[0:12], U_prev, omega_bar_prev, P_nom, A, B, ph1, zero)
@@ -255,7 +264,7 @@ def nuio_step(
         for i in range(N_XBAR):
             c = 0.0
             for j in range(12):
-                c += K[i, K_ND1 + j] * ph1[j]
+                c += KT[K_ND1 + j, i] * ph1[j]
             znew[i] += c
             xbar_hat_out[i] += c
     for i in range(N_XBAR):
@@ -272,7 +281,7 @@ def nuio_step(
 
 
 # ---- one-array form for the stepper's observer hook ----------------------------------------------
-#: length of the packed constant array of :func:`pack_mats`: K (22x86), A (12x12), B (12x4), cfg
+#: length of the packed constant array of :func:`pack_mats`: KT (86x22), A (12x12), B (12x4), cfg
 MATS_SIZE = N_XBAR * K_COLS + 144 + 48 + 3
 _M_A = N_XBAR * K_COLS
 _M_B = _M_A + 144
@@ -284,7 +293,7 @@ HOOK_STATE_SIZE = 1 + STATE_SIZE + SCRATCH_SIZE
 def pack_mats(gains: NuioGains) -> np.ndarray:
     """All constants of one design as one C-contiguous 1-D float64 array (MATS_SIZE)."""
     return np.ascontiguousarray(
-        np.concatenate([gains.K.ravel(), gains.A.ravel(), gains.B.ravel(), gains.cfg])
+        np.concatenate([gains.KT.ravel(), gains.A.ravel(), gains.B.ravel(), gains.cfg])
     )
 
 
@@ -302,10 +311,10 @@ def nuio_hook_step(
     before the first tick), ``mats`` from :func:`pack_mats`, ``est`` (32) receives
     ``[xbar_hat (22), fdot (10)]``. The first call (flag 0) runs :func:`nuio_init` on y and
     ignores the inputs."""
-    K = mats[:_M_A].reshape((N_XBAR, K_COLS))
+    KT = mats[:_M_A].reshape((K_COLS, N_XBAR))
     obs = state[1 : 1 + STATE_SIZE]
     if state[0] == 0.0:
-        nuio_init(obs, y, K, est[0:N_XBAR], est[N_XBAR : N_XBAR + N_F])
+        nuio_init(obs, y, KT, est[0:N_XBAR], est[N_XBAR : N_XBAR + N_F])
         state[0] = 1.0
         return
     A = mats[_M_A:_M_B].reshape((12, 12))
@@ -319,7 +328,7 @@ def nuio_hook_step(
         P_nom,
         A,
         B,
-        K,
+        KT,
         cfg,
         est[0:N_XBAR],
         est[N_XBAR : N_XBAR + N_F],
@@ -362,7 +371,7 @@ class Nuio:
     def reset(self, y0: np.ndarray) -> np.ndarray:
         """Start from the first measurement; returns xbar_hat_0 = [y0; 0; 0] (a copy)."""
         self._y[:] = y0
-        nuio_init(self.obs, self._y, self.gains.K, self.xbar_hat, self.fdot)
+        nuio_init(self.obs, self._y, self.gains.KT, self.xbar_hat, self.fdot)
         return self.xbar_hat.copy()
 
     def step(self, y: np.ndarray, U: np.ndarray, omega_bar: float) -> np.ndarray:
@@ -379,7 +388,7 @@ class Nuio:
             g.P_nom,
             g.A,
             g.B,
-            g.K,
+            g.KT,
             g.cfg,
             self.xbar_hat,
             self.fdot,
