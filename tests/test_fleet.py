@@ -69,10 +69,12 @@ def test_an_instance_outside_the_range_exits_2_naming_it():
     assert "instance 250: expected 0..249" in r.stderr
 
 
-def _start(port: int, sysid: int) -> subprocess.Popen:
-    """A vehicle of system ``sysid`` whose ground-station link sends to ``port``."""
+def _start(port: int, sysid: int, *api: str) -> subprocess.Popen:
+    """A vehicle of system ``sysid`` whose ground-station link sends to ``port``; its API link
+    (bound to a free port) only with ``api`` (``"--api-udp", "HOST:PORT"``)."""
+    links = [*api, "--bind-api", "0"] if api else ["--no-api"]
     cmd = [sys.executable, "-m", "firmware_sim", "--speed", SPEED, "--sysid", str(sysid),
-           "--gcs-udp", f"127.0.0.1:{port}", "--bind-gcs", "0", "--no-api"]  # fmt: skip
+           "--gcs-udp", f"127.0.0.1:{port}", "--bind-gcs", "0", *links]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
@@ -174,3 +176,38 @@ def test_an_instance_binds_and_sends_where_its_start_table_says():
     assert "GCS   127.0.0.1:18607" in table and "127.0.0.1:14550" in table
     assert "API   127.0.0.1:14617" in table and "127.0.0.1:14549" in table
     assert "sysid 38 " in table
+
+
+@pytest.mark.slow
+def test_one_program_flies_two_vehicles_at_once_on_their_api_ports():
+    """As MAVSDK does: one client per vehicle, each on the port its API link sends to; both
+    take off together to their own altitudes and land, while their ground-station links share
+    one port where a listener sees both fly."""
+    gcs_port, api = free_port(), {1: free_port(), 2: free_port()}
+    procs = {n: _start(gcs_port, n, "--api-udp", f"127.0.0.1:{api[n]}") for n in (1, 2)}
+    try:
+        with (
+            Vehicle.connect(f"udp://127.0.0.1:{api[1]}", sysid=1, timeout=120) as one,
+            Vehicle.connect(f"udp://127.0.0.1:{api[2]}", sysid=2, timeout=120) as two,
+        ):
+            for v in (one, two):
+                v.wait_ready(30)
+                v.arm(timeout=30)
+            one.takeoff(1.5)
+            two.takeoff(2.5)
+            for v in (one, two):
+                v.wait_mode("AUTO.LOITER", 60)
+            assert one.position_ned[2] == pytest.approx(-1.5, abs=0.05)
+            assert two.position_ned[2] == pytest.approx(-2.5, abs=0.05)
+            armed = {
+                vid: bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+                for vid, hb in _heartbeats(gcs_port, 3.0).items()
+            }
+            assert armed == {"1": True, "2": True}
+            for v in (one, two):
+                v.land()
+            for v in (one, two):
+                v.wait_disarmed(120)
+    finally:
+        for p in procs.values():
+            _stop(p)
