@@ -6,13 +6,13 @@ and the end-to-end tests bind free ports, not the instances' fixed ones."""
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from vehicle_processes import start_vehicle, stop_process
 
 from firmware_sim.vehicle.app import config_from_args, configure_parser
 from ground_station.client import Vehicle
@@ -73,22 +73,13 @@ def _start(port: int, sysid: int, *api: str) -> subprocess.Popen:
     """A vehicle of system ``sysid`` whose ground-station link sends to ``port``; its API link
     (bound to a free port) only with ``api`` (``"--api-udp", "HOST:PORT"``)."""
     links = [*api, "--bind-api", "0"] if api else ["--no-api"]
-    cmd = [sys.executable, "-m", "firmware_sim", "--speed", SPEED, "--sysid", str(sysid),
-           "--gcs-udp", f"127.0.0.1:{port}", "--bind-gcs", "0", *links]  # fmt: skip
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
+    return start_vehicle(
+        "--sysid", str(sysid), "--gcs-udp", f"127.0.0.1:{port}", "--bind-gcs", "0", *links,
+        speed=SPEED,
+    )  # fmt: skip
 
 
-def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
+_stop = stop_process
 
 
 @pytest.fixture

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+import vehicle_processes
 
 from ground_station import gcs
 from ground_station.client import (
@@ -36,24 +36,12 @@ SPEED = "10"
 
 
 def start_vehicle(port: int, *extra: str, log: Path | None = None) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "firmware_sim", "--speed", SPEED, "--gcs-udp",
-           f"127.0.0.1:{port}", "--bind-gcs", "0", "--no-api", *extra]  # fmt: skip
-    if log is not None:
-        cmd += ["--log", str(log)]
-    return subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
+    """A vehicle whose GCS link sends to ``port`` (bound to a free port), no API link."""
+    links = ("--gcs-udp", f"127.0.0.1:{port}", "--bind-gcs", "0", "--no-api")
+    return vehicle_processes.start_vehicle(*links, *extra, speed=SPEED, log=log)
 
 
-def stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
+stop = vehicle_processes.stop_process
 
 
 @pytest.fixture(scope="module")

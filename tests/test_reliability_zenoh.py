@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import vehicle_processes
 
 from ground_station.client import Vehicle
 from link.router import start_router_process
@@ -36,16 +37,7 @@ ALT_M = 1.5
 LEASE_MS = 2000
 
 
-def _stop(p: subprocess.Popen[Any]) -> int | None:
-    """SIGTERM, then SIGKILL after 10 s; the exit code."""
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
-    return p.returncode
+_stop = vehicle_processes.stop_process
 
 
 def _call(out: list[BaseException | None], fn: Any, timeout: float) -> None:

@@ -8,10 +8,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -20,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import vehicle_processes
 
 from firmware_sim.vehicle.statelog import read_state_log
 from ground_station import gcs
@@ -47,26 +46,11 @@ LAND = custom_mode("AUTO.LAND")
 def start_vehicle(*extra: str, log: Path | None = None, speed: str = SPEED) -> subprocess.Popen:
     """``python -m firmware_sim`` on loopback; the UDP GCS link sends to a port nobody reads
     unless ``extra`` says otherwise (a later ``--gcs-udp`` wins)."""
-    cmd = [sys.executable, "-m", "firmware_sim", "--speed", speed, "--no-api", "--bind-gcs",
-           "0", "--gcs-udp", f"127.0.0.1:{free_port()}", *extra]  # fmt: skip
-    if log is not None:
-        cmd += ["--log", str(log)]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
+    links = ("--no-api", "--bind-gcs", "0", "--gcs-udp", f"127.0.0.1:{free_port()}")
+    return vehicle_processes.start_vehicle(*links, *extra, speed=speed, log=log)
 
 
-def stop(p: subprocess.Popen) -> int | None:
-    """SIGTERM, then SIGKILL after 10 s; returns the exit code."""
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
-    return p.returncode
+stop = vehicle_processes.stop_process
 
 
 @contextlib.contextmanager
