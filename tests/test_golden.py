@@ -30,8 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS, so that it is inspected too)
-from threadpoolctl import threadpool_info
+from machine_kind import blas_architecture, numpy_simd
 
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
 from firmware_sim.sim.simulation import Simulation
@@ -42,27 +41,6 @@ DATA = Path(__file__).parent / "data"
 FIRST = DATA / "golden_paper_runs.json"
 #: relative tolerance of the run figures where no record matches the machine's kernels
 RTOL = 1e-9
-
-
-def blas_architecture() -> str:
-    """The OpenBLAS architecture numpy and scipy run (both must agree), e.g. ``Haswell``."""
-    archs = {i.get("architecture") for i in threadpool_info() if i["internal_api"] == "openblas"}
-    if len(archs) != 1:
-        return "+".join(sorted(map(str, archs))) or "no OpenBLAS"
-    return archs.pop()
-
-
-def numpy_simd() -> str:
-    """The highest SIMD level numpy dispatches to on this CPU, e.g. ``X86_V3`` (AVX2), or its
-    baseline's last when it dispatches to none."""
-    from numpy._core._multiarray_umath import (  # numpy's own record of its dispatch
-        __cpu_baseline__,
-        __cpu_dispatch__,
-        __cpu_features__,
-    )
-
-    found = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
-    return (found or list(__cpu_baseline__) or ["none"])[-1]
 
 
 def machine_key(doc: dict) -> str:

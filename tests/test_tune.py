@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dask.distributed import Client, LocalCluster
+from machine_kind import blas_architecture
 from pymavlink.mavparm import MAVParmDict
 
 from firmware_sim.config.controller import load_gains_file
@@ -357,6 +358,11 @@ def test_gains_file_in_a_campaign_entry(tmp_path):
 RESULTS = sorted(p for p in (SHIPPED[0].parent / "results").iterdir() if p.is_dir())
 
 
+#: the OpenBLAS kernels the shipped tunes' summaries were flown with: figures match them bit for
+#: bit there, and to 1e-9 relative elsewhere (docs/architecture.md, "Determinism")
+SHIPPED_TUNES_BLAS = "Haswell"
+
+
 @pytest.mark.parametrize("folder", RESULTS, ids=lambda p: p.name)
 def test_shipped_results_load_as_the_summary_says(folder):
     summary = json.loads((folder / "summary.json").read_text())
@@ -381,7 +387,11 @@ def test_shipped_results_load_as_the_summary_says(folder):
     assert res.diverged_at_s == after["diverged_at_s"]
     flown = [i for i, t in enumerate(res.diverged_at_s) if t is None]  # the mean is theirs
     for q in ("phi", "x", "y"):
-        assert float(np.mean([res.rmse(i)[q] for i in flown])) == after["rmse_mean"][q]
+        got = float(np.mean([res.rmse(i)[q] for i in flown]))
+        if blas_architecture() == SHIPPED_TUNES_BLAS:
+            assert got == after["rmse_mean"][q], q
+        else:  # other OpenBLAS kernels round the setup's sums otherwise (~1e-13 relative)
+            assert got == pytest.approx(after["rmse_mean"][q], rel=1e-9), q
 
 
 def test_json_summary_and_progress_with_eta(tmp_path, capsys):
