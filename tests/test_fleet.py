@@ -15,6 +15,7 @@ import pytest
 from vehicle_processes import start_vehicle, stop_process
 
 from firmware_sim.vehicle.app import config_from_args, configure_parser
+from ground_station import gcs
 from ground_station.client import Vehicle
 from ground_station.gcs.fleet import HEARTBEAT_TIMEOUT_S, UdpFleet
 from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
@@ -202,3 +203,9 @@ def test_one_program_flies_two_vehicles_at_once_on_their_api_ports():
     finally:
         for p in procs.values():
             _stop(p)
+
+
+def test_watch_all_on_a_udpout_url_exits_2_naming_it(capsys):
+    """``udpout://`` reaches one vehicle's port: --all refuses it before listening anywhere."""
+    assert gcs.main(["watch", "--all", "--url", "udpout://127.0.0.1:1", "--duration", "1"]) == 2
+    assert "udpout://127.0.0.1:1: --all listens where the vehicles send" in capsys.readouterr().err

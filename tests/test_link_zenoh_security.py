@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from vehicle_processes import stop_process
 
 from link.router import readonly_acl, start_router_process
 from link.udp import free_port
@@ -325,12 +326,7 @@ def test_documented_secure_setup(tmp_path: Path, monkeypatch, capsys):
         rc, text = run("gcs-status", url_edit=lambda u: u.replace("&config=client.json5", ""))
         assert rc == 2 and "cannot open a Zenoh client session" in text, text
     finally:
-        veh.terminate()
-        try:
-            veh.wait(10)
-        except subprocess.TimeoutExpired:
-            veh.kill()
-            veh.wait(5)
+        stop_process(veh)
         router.terminate()
         router.wait(5)
     assert veh.returncode == 0
