@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0-9", help='e.g. "0-9" or "0,3,5"')
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    from ground_station.lab.seeds import parse_seeds
+    from firmware_sim.config.seeds import parse_seeds
 
     seeds = parse_seeds(a.seeds)
     rows = []

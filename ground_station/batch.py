@@ -17,6 +17,7 @@ from pathlib import Path
 from firmware_sim.config.controller import ControllerSpec, load_gains_file, with_gains
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
+from firmware_sim.config.seeds import parse_seeds
 from firmware_sim.sim.kernel import DIVERGE_ANGLE, DIVERGE_POS, LOG_FIELDS
 from firmware_sim.sim.plugin_calls import compiled_step
 from firmware_sim.sim.results import run_meta, save_run
@@ -26,7 +27,6 @@ from ground_station.lab.kernels import compile_if_needed, first_tick
 from ground_station.lab.metrics import FE_CHANNEL_INFO
 from ground_station.lab.plots import write_run_figures
 from ground_station.lab.reproduce import load_rows, reproduce
-from ground_station.lab.seeds import parse_seeds
 from ground_station.lab.tables import PAPER_TABLE3, match_summary, table3_markdown
 
 EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT = 0, 1, 2

@@ -20,6 +20,7 @@ from numba import njit
 
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
+from firmware_sim.config.seeds import parse_seeds
 from firmware_sim.jit_cache import is_cached
 from firmware_sim.sim.kernel import run_chunk
 from firmware_sim.vehicle.config import parse_speed
@@ -29,7 +30,6 @@ from ground_station.cli import COMMAND_NAMES, build_parser, main
 from ground_station.gcs.display import LiveDisplay, param_text, plain_line, state_name
 from ground_station.help_format import HelpFormatter
 from ground_station.lab.kernels import compile_if_needed
-from ground_station.lab.seeds import parse_seeds
 from link.udp import free_port
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,12 +12,12 @@ from PIL import Image
 
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
+from firmware_sim.config.seeds import parse_seeds
 from firmware_sim.model.faults import FaultSegment
 from firmware_sim.sim.simulation import Simulation
 from ground_station.lab.metrics import QUANTITIES, fmt_rmse
 from ground_station.lab.plots import RUN_FIGURES, envelope, phase_boundaries, write_run_figures
 from ground_station.lab.reproduce import load_rows, reproduce, reproduce_rows
-from ground_station.lab.seeds import parse_seeds
 from ground_station.lab.tables import (
     PAPER_TABLE3,
     injected_noise_rms,

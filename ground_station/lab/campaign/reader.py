@@ -16,6 +16,7 @@ from firmware_sim.config.files import read_data_file, read_toml
 from firmware_sim.config.keys import check_keys
 from firmware_sim.config.observer import resolve_observer
 from firmware_sim.config.scenario import PAPER_SCENARIOS, paper_scenario_path, parse_scenario
+from firmware_sim.config.seeds import parse_seeds
 from firmware_sim.config.values import name_and_description
 from firmware_sim.fcs.lmi import PRESETS
 from firmware_sim.fcs.plugin import Gain
@@ -41,7 +42,6 @@ from ground_station.lab.campaign.variants import (
     selected_faults,
 )
 from ground_station.lab.metrics import FE_CHANNELS, RMSE_NAMES
-from ground_station.lab.seeds import parse_seeds
 
 #: the keys of a campaign file's top level, of a ``[[scenarios]]`` table, a ``[[sweeps]]`` table
 #: and a ``[[sweeps.params]]`` table
