@@ -108,6 +108,9 @@ class Simulation:
         parallel: use the multi-core kernel (default: when N >= PARALLEL_MIN_N).
     """
 
+    #: False: a batch of its own (:class:`firmware_sim.sim.batch_member.BatchMember`: True)
+    member_of_batch = False
+
     def __init__(
         self,
         scenario: Scenario,
@@ -352,11 +355,16 @@ class Simulation:
         self._regrow_fault_tables()
         return idx
 
-    def clear_faults(self, channel: str | None = None) -> int:
-        """End every active or future segment (of one channel, or all) at the current tick;
-        returns how many were ended (on the vehicle that had the most)."""
+    def clear_faults(
+        self, channel: str | None = None, vehicles: Sequence[int] | None = None
+    ) -> int:
+        """End every active or future segment (of one channel, or all) at the current tick, on
+        ``vehicles`` (None: every vehicle); returns how many were ended (on the vehicle that had
+        the most)."""
         n = 0
-        for f in self.faults:
+        for iv, f in enumerate(self.faults):
+            if vehicles is not None and iv not in vehicles:
+                continue
             nv = 0
             for i, seg in enumerate(f.segments):
                 if channel is None or seg.channel == channel:

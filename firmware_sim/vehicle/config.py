@@ -16,6 +16,10 @@ from link.px4_ports import instance_ports
 #: default home when --home is not given: PX4 SITL's (Zurich) [deg, deg, m AMSL]
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 _INSTANCE_0 = instance_ports(0)
+#: the allowed ``logic_every`` values: divisors of 10, so that the logic's every-10-ticks and
+#: every-100-ticks duties (battery, fault announcements, geofence, link failsafes) fall on a
+#: logic tick
+LOGIC_EVERY_CHOICES = (1, 2, 5, 10)
 
 
 def parse_speed(s: str | float) -> float:
@@ -105,3 +109,7 @@ class VehicleConfig:
     zenoh_mode: str = "peer"
     #: a json5 Zenoh config loaded first (TLS, user/password, ...)
     zenoh_config: str | None = None
+    #: the vehicle's logic (modes, failsafes, land detector, telemetry) runs every this many
+    #: kernel ticks, which step in one call between (1: every tick; a swarm's vehicles: see
+    #: :mod:`firmware_sim.vehicle.swarm`). One of :data:`LOGIC_EVERY_CHOICES`
+    logic_every: int = 1

@@ -29,9 +29,9 @@ from firmware_sim.sim.kernel import FAIL_DIVERGED, LOG_SLICES, LOG_WIDTH
 from firmware_sim.sim.simulation import Simulation
 from firmware_sim.vehicle import divergence, failsafes, fault_injection, guided, manual
 from firmware_sim.vehicle.battery import Battery, BatteryConfig
-from firmware_sim.vehicle.config import VehicleConfig, default_scenario
+from firmware_sim.vehicle.config import LOGIC_EVERY_CHOICES, VehicleConfig, default_scenario
 from firmware_sim.vehicle.geofence import Fence
-from firmware_sim.vehicle.land_detector import LandDetector, airborne
+from firmware_sim.vehicle.land_detector import LandDetector, airborne, detect_landing
 from firmware_sim.vehicle.limits import (
     TAKEOFF_MAX_M,
     TAKEOFF_MIN_M,
@@ -55,7 +55,7 @@ from firmware_sim.vehicle.modes import (
 )
 from firmware_sim.vehicle.params import OBS_PRESET_NAMES, Params
 from firmware_sim.vehicle.statelog import StateLog
-from firmware_sim.vehicle.tuning import Tuning
+from firmware_sim.vehicle.tuning import OBSERVER_SHARED, Tuning
 from link.dialect import (
     FORCE_ARM_DISARM,
     MAV_RESULT_ACCEPTED,
@@ -86,17 +86,28 @@ class SimVehicle:
         cfg: the configuration (see :class:`~firmware_sim.vehicle.config.VehicleConfig`).
     """
 
-    def __init__(self, cfg: VehicleConfig) -> None:
+    def __init__(self, cfg: VehicleConfig, sim: Any = None) -> None:
+        """``sim``: the vehicle's one-vehicle simulation, given when it flies as one vehicle of a
+        shared batch (a :class:`~firmware_sim.sim.batch_member.BatchMember`, the swarm); by
+        default its own :class:`Simulation` of ``cfg``'s scenario and seed."""
         self.t_start_wall = time.perf_counter()
         self.cfg = cfg
+        if cfg.logic_every not in LOGIC_EVERY_CHOICES:
+            raise ValueError(
+                f"logic_every: got {cfg.logic_every!r}; expected one of {LOGIC_EVERY_CHOICES}"
+            )
         sc = cfg.scenario or default_scenario()
         self.scenario = sc
         seed = sc.seed if cfg.seed is None else int(cfg.seed)
         self.seed = seed
-        self.sim = Simulation(
-            sc, seeds=[seed], log_every=1, log_capacity=LOG_CAPACITY, unbounded=True
-        )
+        if sim is None:
+            sim = Simulation(
+                sc, seeds=[seed], log_every=1, log_capacity=LOG_CAPACITY, unbounded=True
+            )
+        self.sim = sim
         self.dt = self.sim.dt
+        #: kernel ticks per logic tick (:attr:`VehicleConfig.logic_every`)
+        self.logic_every = cfg.logic_every
         #: the gains and the observer design that parameters change
         self.tuning = Tuning(self.sim, sc)
         self.params = Params(self.tuning.specs())
@@ -126,7 +137,7 @@ class SimVehicle:
         self.intended_mode = MODE_LOITER
         #: a takeoff accepted while disarmed: its height above the ground [m], flown on arming
         self.takeoff_pending: float | None = None
-        self.land_detector = LandDetector(self.dt)
+        self.land_detector = LandDetector(self.dt * self.logic_every)
         self.battery = Battery(sc.truth, BatteryConfig())
         #: MANUAL_CONTROL sticks (x, y, z, r in [-1, 1], z in [0, 1]) and when they came (wall)
         self.sticks: tuple[float, float, float, float] | None = None
@@ -150,7 +161,7 @@ class SimVehicle:
         self.last_setpoint_wall: deque[float] = deque(maxlen=4)
         self.last_gcs_heartbeat_wall: float | None = None
         self._dl_lost_since: float | None = None
-        self._landed_since_k: int | None = None
+        self.landed_since_k: int | None = None
         self._k_mode_start = 0
         self.rtl_landing = False  # AUTO.RTL in its land phase (detected, disarmed as AUTO.LAND)
         self.ref_row = np.zeros(REF_SIZE)
@@ -209,6 +220,8 @@ class SimVehicle:
         preset = int(value)
         if preset == tuning.obs_preset:
             return ""
+        if tuning.observer_shared:
+            return f"QFTC_OBS_PRESET: {OBSERVER_SHARED}"
         if self.armed:
             return "QFTC_OBS_PRESET: refused while armed (disarm first)"
         if preset < 0:
@@ -354,9 +367,8 @@ class SimVehicle:
         self._traj = None
         self._use_shaper = True
 
-    def _next_ref(self) -> np.ndarray | None:
-        """This tick's reference row (in scripted mode the scenario's own trajectory)."""
-        k = self.sim.k
+    def _next_ref(self, k: int) -> np.ndarray:
+        """Tick ``k``'s reference row (in scripted mode the scenario's own trajectory)."""
         if self._traj is not None:
             i = k - self._traj_k0
             if not 0 <= i < self._traj_rows.shape[0]:
@@ -451,7 +463,7 @@ class SimVehicle:
                     self._switch(MODE_LOITER)
             self.ref_row = self._hold_row.copy()
             self.sim.armed[0] = True
-            self._landed_since_k = None
+            self.landed_since_k = None
             self.land_detector.reset()
             self.failsafe = None
             self.say(MAV_SEVERITY_INFO, "Armed")
@@ -465,10 +477,11 @@ class SimVehicle:
         else:
             if not force and not self.landed():
                 return MAV_RESULT_DENIED, f"Disarm denied: in air (force with {FORCE_ARM_DISARM})"
-            self._disarm("commanded")
+            self.disarm_now("commanded")
         return MAV_RESULT_ACCEPTED, ""
 
-    def _disarm(self, why: str) -> None:
+    def disarm_now(self, why: str) -> None:
+        """Motors off now (a command, or the land detector's auto-disarm), holding here."""
         self.plan.clear()
         self.sim.armed[0] = False
         if not math.isfinite(self.sim.ground_z[0]):
@@ -548,7 +561,7 @@ class SimVehicle:
         T = max(1.0, 2.461 * D / self.params["MPC_LAND_SPEED"])
         t0 = self.t
         self._fly(Trajectory(Line(p, target, T, t0), ConstantYaw(float(self.ref_row[15]))), t0 + T)
-        self._landed_since_k = None
+        self.landed_since_k = None
         self.rtl_landing = keep_mode and self.mode == MODE_RTL
         if not self.rtl_landing:
             self._switch(MODE_LAND)
@@ -633,28 +646,55 @@ class SimVehicle:
 
     # ---- the tick ----------------------------------------------------------------------------
     def tick(self) -> None:
-        """One 1 ms step: reference, advance, log, mode logic (commands were applied before)."""
-        sim = self.sim
+        """One logic tick: ``logic_every`` 1 ms kernel ticks (one by default), then the log and
+        the mode logic (commands were applied before)."""
+        n = self.logic_every
+        rows = self.reference_rows(n)
+        self.sim.advance(n, rows)
+        self.after_step(self.sim.take_log()[0])
+
+    def reference_rows(self, n: int) -> np.ndarray:
+        """The next ``n`` ticks' reference rows, shape (n, REF_SIZE), after the pending gain
+        changes are applied; a non-finite row is never fed to the controller
+        (:func:`divergence.nonfinite_reference`)."""
         self.tuning.apply_pending()
-        row = self._next_ref()
-        if row is not None and not np.isfinite(row).all():
-            row = divergence.nonfinite_reference(self, row)  # never fed to the controller
-        if row is None:
-            sim.advance(1)
-        else:
-            self.ref_row = row
-            sim.advance(1, row[None, :])
-        lg = sim.take_log()
+        k = self.sim.k
+        rows = None
+        if self._traj is not None:  # a slice of the evaluated block, when it holds all n
+            i = k - self._traj_k0
+            if 0 <= i and i + n <= self._traj_rows.shape[0]:
+                rows = self._traj_rows[i : i + n]
+        elif not self._use_shaper:
+            rows = np.repeat(self._hold_row[None, :], n, axis=0)
+        if rows is not None and np.isfinite(rows).all():
+            self.ref_row = rows[-1]
+            return rows
+        rows = np.empty((n, REF_SIZE))
+        for j in range(n):
+            row = self._next_ref(k + j)
+            if not np.isfinite(row).all():
+                row = divergence.nonfinite_reference(self, row)
+            rows[j] = row
+        self.ref_row = rows[-1]
+        return rows
+
+    def after_step(self, log_rows: np.ndarray) -> None:
+        """After the kernel stepped this logic tick's ticks: their log rows (shape (n,
+        LOG_WIDTH), one per tick) go to the state log, then the mode logic runs."""
+        sim = self.sim
         wall = time.time()
         self.last_wall_unix = wall
-        if lg.shape[1]:
-            self.last_row = lg[0, -1]
+        n = log_rows.shape[0]
+        if n:
+            self.last_row = log_rows[-1]
             if self.scripted:
                 self.ref_row = self.last_row[LOG_SLICES["ref"]]
             state_log = self.logs.state_log
             if state_log is not None:
-                extra = (sim.k, wall, float(sim.armed[0]), custom_mode(self.mode))
-                state_log.append(np.concatenate([self.last_row, extra]))
+                armed, mode = float(sim.armed[0]), custom_mode(self.mode)
+                for j in range(n):
+                    extra = (sim.k - n + 1 + j, wall, armed, mode)
+                    state_log.append(np.concatenate([log_rows[j], extra]))
         self._mode_logic()
 
     def _mode_logic(self) -> None:
@@ -662,14 +702,14 @@ class SimVehicle:
         if sim.div_k[0] >= 0 or not np.isfinite(sim.x[0]).all():
             # the kernel stopped it: a non-finite command or estimate is named as such
             stopped = sim.div_k[0] >= 0 and sim.fail[0] != FAIL_DIVERGED
-            self._diverged(sim.stopped_because(0) if stopped else None)
+            divergence.diverged(self, sim.stopped_because(0) if stopped else None)
             return
         what = divergence.nonfinite_loop(self)
         if what:
-            self._diverged(what)
+            divergence.diverged(self, what)
             return
         if self.armed:
-            self._detect_landing()
+            detect_landing(self)
         if k >= self._traj_end_k and self.plan:
             self.plan.popleft()()  # the next step of a return, an orbit, a mission item
         elif self.mode == MODE_TAKEOFF and k >= self._traj_end_k and self.armed:
@@ -686,37 +726,6 @@ class SimVehicle:
             failsafes.geofence(self)
         if k % 10 == 0:
             fault_injection.announce_changes(self, k)
-
-    def _detect_landing(self) -> None:
-        """Every armed tick: the land detector (thrust, vertical velocity, time); landed in
-        AUTO.LAND or a stick mode, it disarms COM_DISARM_LAND later, as PX4."""
-        sim = self.sim
-        x = sim.x[0]
-        row = self.last_row
-        thrust = float(row[LOG_SLICES["u_cmd"].start])
-        if not math.isfinite(thrust):
-            thrust = math.inf
-        landed = self.land_detector.update(
-            float(x[10] - sim.ground_z[0]),
-            float(x[11]),
-            math.hypot(x[7], x[9]),
-            thrust,
-            self.scenario.airframe.hover_thrust,
-        )
-        landing = self.mode == MODE_LAND or self.rtl_landing
-        if not landed or not (landing or self.mode in STICK_MODES):
-            self._landed_since_k = None
-            return
-        k = sim.k
-        if self._landed_since_k is None:
-            self._landed_since_k = k
-            self.say(MAV_SEVERITY_INFO, "Landing detected")
-        elif (k - self._landed_since_k) * self.dt >= self.params["COM_DISARM_LAND"]:
-            self._disarm("landed")
-
-    def _diverged(self, what: str | None = None) -> None:
-        """The divergence failsafe: motors off (:func:`divergence.diverged`)."""
-        divergence.diverged(self, what)
 
     # ---- link failsafes (wall time) ----------------------------------------------------------
     def gcs_heartbeat(self) -> None:

@@ -7,13 +7,19 @@ horizontal velocity is below ``LNDMC_XY_VEL_MAX``; landed when maybe landed hold
 time ``LNDMC_TRIG_TIME``. Each stage must hold for a third of the trigger time before the next
 counts, so one gust that lifts the vehicle for a few milliseconds neither ends nor restarts a
 landing. The velocities are the state's, low-pass filtered (PX4 reads its estimator's), and the
-height above the ground replaces PX4's distance sensor. docs/vehicle.md, "Land detector".
+height above the ground replaces PX4's distance sensor. :func:`detect_landing` is what the
+vehicle does with the verdict (PX4's commander: auto-disarm). docs/vehicle.md, "Land detector".
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
+
+from firmware_sim.sim.kernel import LOG_SLICES
+from firmware_sim.vehicle.modes import MODE_LAND, STICK_MODES
+from link.dialect import MAV_SEVERITY_INFO
 
 #: the land detector's filter time constant on the velocities [s] (an estimator's smoothing)
 VELOCITY_TAU_S = 0.1
@@ -102,3 +108,31 @@ def airborne(height: float, vz: float) -> bool:
     if not math.isfinite(height):
         return True
     return height > AIRBORNE_HEIGHT_M or (height > CONTACT_HEIGHT_M and abs(vz) > 0.2)
+
+
+def detect_landing(veh: Any) -> None:
+    """Every armed logic tick of the :class:`~firmware_sim.vehicle.core.SimVehicle` ``veh``: its
+    land detector (thrust, vertical velocity, time); landed in AUTO.LAND or a stick mode, it
+    disarms COM_DISARM_LAND later, as PX4's commander."""
+    sim = veh.sim
+    x = sim.x[0]
+    thrust = float(veh.last_row[LOG_SLICES["u_cmd"].start])
+    if not math.isfinite(thrust):
+        thrust = math.inf
+    landed = veh.land_detector.update(
+        float(x[10] - sim.ground_z[0]),
+        float(x[11]),
+        math.hypot(x[7], x[9]),
+        thrust,
+        veh.scenario.airframe.hover_thrust,
+    )
+    landing = veh.mode == MODE_LAND or veh.rtl_landing
+    if not landed or not (landing or veh.mode in STICK_MODES):
+        veh.landed_since_k = None
+        return
+    k = sim.k
+    if veh.landed_since_k is None:
+        veh.landed_since_k = k
+        veh.say(MAV_SEVERITY_INFO, "Landing detected")
+    elif (k - veh.landed_since_k) * veh.dt >= veh.params["COM_DISARM_LAND"]:
+        veh.disarm_now("landed")

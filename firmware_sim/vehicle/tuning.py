@@ -38,6 +38,12 @@ from firmware_sim.vehicle.params import (
 )
 from firmware_sim.vehicle.px4_params import SHARED_WITH_CONTROLLERS
 
+#: why a swarm's vehicle refuses an observer gain or design preset
+OBSERVER_SHARED = (
+    "refused in a swarm: the observer's design is shared by the vehicles of one scenario "
+    "(fly this vehicle alone to change it)"
+)
+
 
 class Tuning:
     """What the gain and observer parameters of one simulation act on.
@@ -56,6 +62,9 @@ class Tuning:
 
     def __init__(self, sim: Simulation, scenario: Scenario) -> None:
         self.sim = sim
+        #: a swarm's vehicle shares its observer's design with the others of its scenario
+        #: (:class:`~firmware_sim.sim.batch_member.BatchMember`): its gains are read-only here
+        self.observer_shared = sim.member_of_batch
         self.scenario = scenario
         self.controller: ControllerPlugin = sim.controller_plugin
         self.observer: ObserverPlugin = sim.observer_plugin
@@ -136,6 +145,8 @@ class Tuning:
             problem = plugin.check(trial)
             if problem is not None:
                 return f"{name}: {problem[1]}; expected {problem[2]}"
+        if plugin is self.observer and self.observer_shared:
+            return f"{name}: {OBSERVER_SHARED}"
         if plugin is self.observer and bool(self.sim.armed[0]):
             return f"{name}: refused while armed (disarm first)"
         if plugin is self.controller:

@@ -231,5 +231,8 @@ class GuidedCommands:
             return MAV_RESULT_UNSUPPORTED, "", []
         if self.veh.armed:
             return MAV_RESULT_DENIED, "Reboot denied: armed", []
+        if self.veh.sim.member_of_batch:
+            # a swarm's vehicle is a row of a shared batch: a fresh vehicle would leave it
+            return MAV_RESULT_UNSUPPORTED, "Reboot unsupported in a swarm", []
         self.node.reboot_pending = True
         return MAV_RESULT_ACCEPTED, "Rebooting", []

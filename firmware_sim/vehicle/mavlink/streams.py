@@ -193,9 +193,12 @@ class Streams:
 
     # ---- sending -----------------------------------------------------------------------------
     def emit(self) -> None:
-        """Send the streams due at this tick and queued STATUSTEXTs, one datagram per link."""
+        """Send the streams due at the ticks just stepped (the last ``logic_every``) and the
+        queued STATUSTEXTs, one datagram per link; a stream due at several of those ticks is
+        sent once (its rate is then at most the logic rate)."""
         veh = self.veh
         k = veh.sim.k - 1  # the tick just stepped: the first tick emits every stream
+        span = veh.logic_every
         self.node.report_rejections()
         texts = []
         while veh.events:
@@ -205,7 +208,7 @@ class Streams:
         status_id = MAVLINK_MSG_ID_QFTC_FAULT_STATUS
         for lk in self.node.links:
             out = list(texts)
-            for mid in self.due(lk, k):
+            for mid in self.due(lk, k, span):
                 m = cache.get(mid)
                 if m is None:
                     m = cache[mid] = self.build(mid)
@@ -217,7 +220,7 @@ class Streams:
             if (
                 veh.fault_status_changed
                 and lk.qftc
-                and not (every_status and k % every_status == 0)
+                and not (every_status and _hit(k, span, every_status))
             ):
                 if status_id not in cache:
                     cache[status_id] = self.build(status_id)
@@ -227,10 +230,11 @@ class Streams:
         veh.fault_status_changed = False
 
     @staticmethod
-    def due(lk: Link, k: int) -> list[int]:
-        """The streams of ``lk`` due at tick ``k``, in the order of its intervals: each
-        distinct interval is tested once per tick (a link has a few dozen streams and a
-        handful of intervals), from a schedule rebuilt when the intervals or ``qftc`` change."""
+    def due(lk: Link, k: int, span: int = 1) -> list[int]:
+        """The streams of ``lk`` due at a tick of ``k - span < tick <= k`` (a stream of interval
+        e is due at the multiples of e), in the order of its intervals: each distinct interval
+        is tested once per call (a link has a few dozen streams and a handful of intervals),
+        from a schedule rebuilt when the intervals or ``qftc`` change."""
         key = (lk.intervals.version, lk.qftc)
         sched = lk.schedule
         if sched is None or sched[0] != key:
@@ -241,7 +245,10 @@ class Streams:
                     mids.append(mid)
                     positions.append(pos)
             sched = lk.schedule = (key, [(e, m, p) for e, (m, p) in groups.items()])
-        hits = [group for group in sched[1] if k % group[0] == 0]
+        if span == 1:
+            hits = [group for group in sched[1] if k % group[0] == 0]
+        else:
+            hits = [group for group in sched[1] if _hit(k, span, group[0])]
         if not hits:
             return []
         if len(hits) == 1:
@@ -526,3 +533,8 @@ class Streams:
             s["cpu_percent"],
             veh.cfg.speed,
         )
+
+
+def _hit(k: int, span: int, every: int) -> bool:
+    """True when a multiple of ``every`` lies in ``k - span < tick <= k``."""
+    return k // every != (k - span) // every
