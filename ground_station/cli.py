@@ -155,6 +155,18 @@ COMMANDS: tuple[Command, ...] = (
         ),
     ),
     Command(
+        "swarm",
+        "run N real-time vehicles in one process on the batch kernel, each on PX4 SITL "
+        "instance i's ports (docs/swarm.md)",
+        Lazy("firmware_sim.vehicle.swarm_app", "configure_swarm_parser"),
+        Lazy("firmware_sim.vehicle.swarm_app", "run_swarm"),
+        (
+            "quadftc swarm --count 10",
+            "quadftc swarm --count 100 --scenario scenarios/paper/s1_wind.toml --seeds 0-99",
+            "quadftc swarm --count 50 --scenarios scenarios/paper --low-rate",
+        ),
+    ),
+    Command(
         "gcs",
         "ground station: watch, fly, inject faults, params, record, replay",
         Lazy("ground_station.gcs.cli", "configure_gcs"),

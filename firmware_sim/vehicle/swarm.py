@@ -1,0 +1,335 @@
+"""The swarm: N real-time vehicles in one process, stepped together by the batch kernel.
+
+Each vehicle is a whole :class:`~firmware_sim.vehicle.core.SimVehicle` (modes, failsafes,
+parameters, logs) with its own MAVLink node on PX4 multi-instance SITL's ports, flying one row
+of a shared :class:`~firmware_sim.sim.simulation.Simulation`: vehicles of one scenario share a
+batch (one kernel call steps them all, over both cores from :data:`PARALLEL_MIN_N` vehicles).
+The kernel runs every 1 ms tick; the vehicles' logic and telemetry run every ``logic_every``
+ticks, between kernel calls of that many ticks, paced by absolute deadlines as the single
+vehicle's loop (:mod:`firmware_sim.vehicle.loop`). docs/swarm.md.
+"""
+
+from __future__ import annotations
+
+import gc
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from firmware_sim.config.scenario import Scenario
+from firmware_sim.fcs.reference import REF_SIZE
+from firmware_sim.sim.batch_member import BatchMember
+from firmware_sim.sim.simulation import Simulation
+from firmware_sim.vehicle.config import DEFAULT_HOME, VehicleConfig
+from firmware_sim.vehicle.core import SimVehicle
+from firmware_sim.vehicle.logs import FLUSH_PERIOD_S
+from firmware_sim.vehicle.loop import STATUS_SUMMARY_S, TIMER_SLACK_NS, set_timer_slack
+from firmware_sim.vehicle.loopstats import LoopStats
+from firmware_sim.vehicle.mavlink.node import MavNode
+from firmware_sim.vehicle.params import STREAMS
+from link.dialect import MAV_SEVERITY_INFO
+from link.px4_ports import GCS_PORT, MAX_INSTANCE, instance_ports
+
+#: a batch of at least this many vehicles runs the multi-core kernel
+PARALLEL_MIN_N = 8
+#: the default logic period of a swarm's vehicles [kernel ticks]: 100 Hz logic over a 1 kHz
+#: kernel, as PX4 runs its commander and navigator far slower than its rate controllers
+SWARM_LOGIC_EVERY = 10
+#: ``--low-rate``: the streams faster than this are sent at this rate [Hz]
+LOW_RATE_HZ = 5.0
+
+
+@dataclass(frozen=True)
+class SwarmMember:
+    """What vehicle ``instance`` flies: its scenario (shared, validated) and seed."""
+
+    instance: int
+    scenario: Scenario
+    seed: int
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    """Everything ``quadftc swarm`` takes (:mod:`firmware_sim.vehicle.swarm_app` parses it)."""
+
+    members: tuple[SwarmMember, ...]
+    speed: float = 1.0
+    #: every vehicle's GCS link sends here (one ground station sees the whole swarm)
+    gcs_udp: tuple[str, int] = ("127.0.0.1", GCS_PORT)
+    bind_host: str = "127.0.0.1"
+    api: bool = True
+    #: vehicle j (0-based in the swarm) sends its API link to this port + j (None: PX4's
+    #: layout, 14540 + instance, 14549 from instance 10)
+    api_udp_base: tuple[str, int] | None = None
+    #: one folder per vehicle below it, ``vehicle-<sysid>``
+    log_dir: Path | None = None
+    scripted: bool = False
+    max_sim_s: float | None = None
+    logic_every: int = SWARM_LOGIC_EVERY
+    #: cap the high-rate streams at LOW_RATE_HZ
+    low_rate: bool = False
+    home: tuple[float, float, float] = DEFAULT_HOME
+
+    def __post_init__(self) -> None:
+        if not self.members:
+            raise ValueError("--count: expected at least 1 vehicle")
+        last = max(m.instance for m in self.members)
+        if self.api_udp_base is not None and self.api_udp_base[1] + len(self.members) > 65536:
+            raise ValueError(
+                f"--api-udp-base {self.api_udp_base[1]}: the ports up to "
+                f"{self.api_udp_base[1] + len(self.members) - 1} pass 65535"
+            )
+        if min(m.instance for m in self.members) < 0 or last > MAX_INSTANCE:
+            raise ValueError(
+                f"instances {self.members[0].instance}..{last}: expected 0..{MAX_INSTANCE} "
+                f"(PX4's system ids 1..{MAX_INSTANCE + 1}, one per vehicle)"
+            )
+
+    def vehicle_config(self, j: int) -> VehicleConfig:
+        """The :class:`VehicleConfig` of member ``j``: its instance's ports, its scenario and
+        seed, the swarm's speed, logic period and log folder."""
+        member = self.members[j]
+        ports = instance_ports(member.instance)
+        host = self.bind_host
+        api_remote = ("127.0.0.1", ports.api_remote)
+        if self.api_udp_base is not None:
+            api_remote = (self.api_udp_base[0], self.api_udp_base[1] + j)
+        log = None if self.log_dir is None else self.log_dir / f"vehicle-{ports.sysid}"
+        return VehicleConfig(
+            scenario=member.scenario,
+            seed=member.seed,
+            speed=self.speed,
+            sysid=ports.sysid,
+            gcs_udp=self.gcs_udp,
+            api_udp=api_remote if self.api else None,
+            bind_gcs=(host, ports.gcs_bind),
+            bind_api=(host, ports.api_bind) if self.api else None,
+            log_dir=log,
+            home=self.home,
+            scripted=self.scripted,
+            max_sim_s=self.max_sim_s,
+            logic_every=self.logic_every,
+        )
+
+
+@dataclass
+class _Group:
+    """The vehicles of one scenario: their batch, and the reference rows they hand it."""
+
+    batch: Simulation
+    vehicles: list[SimVehicle]
+    refs: np.ndarray
+
+
+class Swarm:
+    """N vehicles in one process. Build it, :meth:`open` the links, :meth:`run`, :meth:`close`.
+
+    Raises (at construction): ValueError for a bad configuration, OSError for a log folder
+    that cannot be written.
+    """
+
+    def __init__(self, cfg: SwarmConfig) -> None:
+        self.cfg = cfg
+        self.n = cfg.logic_every
+        self.lock = threading.Lock()
+        self.stop_event = threading.Event()
+        self.stats = LoopStats(cfg.speed)
+        by_scenario: dict[int, list[int]] = {}
+        for j, m in enumerate(cfg.members):
+            by_scenario.setdefault(id(m.scenario), []).append(j)
+        self.groups: list[_Group] = []
+        self.vehicles: list[SimVehicle] = []
+        for members in by_scenario.values():
+            sc = cfg.members[members[0]].scenario
+            batch = Simulation(
+                sc,
+                seeds=[cfg.members[j].seed for j in members],
+                log_every=1,
+                log_capacity=self.n,
+                unbounded=True,
+                parallel=len(members) >= PARALLEL_MIN_N,
+            )
+            group = _Group(batch, [], np.zeros((len(members), self.n, REF_SIZE)))
+            for row, j in enumerate(members):
+                veh = SimVehicle(cfg.vehicle_config(j), sim=BatchMember(batch, row))
+                # one loop serves them all: one lock, one stop, one set of loop figures
+                veh.lock, veh.stop_event, veh.stats = self.lock, self.stop_event, self.stats
+                group.vehicles.append(veh)
+            self.groups.append(group)
+        order = {m.instance: i for i, m in enumerate(cfg.members)}
+        self.vehicles = sorted(
+            (v for g in self.groups for v in g.vehicles), key=lambda v: order[v.cfg.sysid - 1]
+        )
+        self.k_end = None if cfg.max_sim_s is None else round(cfg.max_sim_s / self.dt)
+
+    @property
+    def dt(self) -> float:
+        return self.groups[0].batch.dt
+
+    @property
+    def k(self) -> int:
+        return self.groups[0].batch.k
+
+    # ---- links -------------------------------------------------------------------------------
+    def open(self) -> list[str]:
+        """Bind every vehicle's links (before any vehicle flies); returns one line per vehicle
+        describing its ports. Raises OSError naming the vehicle and port that cannot be bound
+        (the links opened before it are closed again)."""
+        lines = []
+        for veh in self.vehicles:
+            try:
+                node = MavNode(veh)
+            except OSError as e:
+                self.close_links()
+                ports = f"{veh.cfg.bind_gcs[1]}" + (
+                    f", {veh.cfg.bind_api[1]}" if veh.cfg.bind_api else ""
+                )
+                raise OSError(
+                    f"vehicle {veh.cfg.sysid} (instance {veh.cfg.sysid - 1}): cannot bind its "
+                    f"ports {ports}: {e.strerror or e}; is another vehicle or swarm using them? "
+                    "(--first-instance moves the range)"
+                ) from e
+            veh.attach_node(node)
+            if self.cfg.low_rate:
+                self._lower_rates(veh)
+            links = ", ".join(
+                f"{lk.name} {lk.describe[0]} -> {lk.describe[1]}" for lk in node.links
+            )
+            lines.append(f"vehicle {veh.cfg.sysid}: {links}")
+        return lines
+
+    @staticmethod
+    def _lower_rates(veh: SimVehicle) -> None:
+        """``--low-rate``: every stream above LOW_RATE_HZ at LOW_RATE_HZ (its QFTC_SR_*
+        parameter, so a ground station can raise one again)."""
+        for _name, (_mid, _hz, pname) in STREAMS.items():
+            if veh.params[pname] > LOW_RATE_HZ:
+                veh.params.set(pname, LOW_RATE_HZ)
+
+    def close_links(self) -> None:
+        for veh in self.vehicles:
+            if veh.node is not None:
+                veh.node.close()
+                veh.node = None
+
+    # ---- stepping ----------------------------------------------------------------------------
+    def step(self) -> None:
+        """One logic tick of every vehicle: each node's poll and reference rows, one kernel call
+        per batch for ``logic_every`` ticks, then each vehicle's log and mode logic and its
+        node's telemetry."""
+        n = self.n
+        with self.lock:
+            for g in self.groups:
+                for j, veh in enumerate(g.vehicles):
+                    if veh.node is not None:
+                        veh.node.poll()
+                    g.refs[j] = veh.reference_rows(n)
+                g.batch.advance(n, g.refs)
+            for g in self.groups:
+                logs = g.batch.take_log()
+                for j, veh in enumerate(g.vehicles):
+                    veh.after_step(logs[j])
+                    if veh.node is not None:
+                        veh.node.emit()
+
+    def run(self) -> None:
+        """Fly until :attr:`stop_event` is set (or ``max_sim_s``): logic tick m is due at
+        ``t0 + m logic_every dt / speed``; late ticks run back to back, each one whose work ends
+        after the next deadline counts an overrun (as :func:`firmware_sim.vehicle.loop.run`)."""
+        speed = self.cfg.speed
+        period = self.n * self.dt / speed if speed > 0 else 0.0
+        if period:
+            set_timer_slack(TIMER_SLACK_NS)
+        gc.collect()
+        gc.freeze()
+        self.step()  # outside the pacing: it may load or compile the kernels
+        self.stats.reset_run(self.k)
+        perf, sleep = time.perf_counter, time.sleep
+        t0, m = perf(), 0
+        next_summary = t0 + STATUS_SUMMARY_S
+        next_flush = t0 + FLUSH_PERIOD_S
+        while not self.stop_event.is_set():
+            if period:
+                deadline = t0 + m * period
+                now = perf()
+                if deadline > now:
+                    sleep(deadline - now)
+                while perf() < deadline:
+                    pass
+                self.stats.add(perf() - deadline)
+            self.step()
+            m += 1
+            if period and perf() > t0 + m * period:
+                self.stats.overruns += 1
+            if self.k % 100 == 0:
+                self._periodic(next_summary, next_flush)
+                now = perf()
+                if now >= next_summary:
+                    next_summary += STATUS_SUMMARY_S
+                if now >= next_flush:
+                    next_flush += FLUSH_PERIOD_S
+            if self.k_end is not None and self.k >= self.k_end:
+                break
+
+    def _periodic(self, next_summary: float, next_flush: float) -> None:
+        """Every 100 ticks: each vehicle's link failsafes; the loop figures; when due, the
+        STATUSTEXT summary on every vehicle and the logs' flush."""
+        with self.lock:
+            for veh in self.vehicles:
+                veh.link_failsafes()
+            st = self.stats.roll(self.k, self.dt)
+            now = time.perf_counter()
+            summary = ""
+            if now >= next_summary:
+                s = self.stats.last
+                summary = (
+                    f"swarm rtf {s['rtf']:.3f} p99 {s['lateness_p99_us']:.0f}us "
+                    f"ovr {s['overruns']} cpu {s['cpu_percent']:.0f}%"
+                )
+            for veh in self.vehicles:
+                if st is not None:
+                    veh.event("loop_stats", **st)
+                if summary:
+                    veh.say(MAV_SEVERITY_INFO, summary)
+                if self.cfg.log_dir is not None and now >= next_flush:
+                    veh.flush()
+                    veh.logs.check_errors()
+
+    def summary(self) -> dict[str, float]:
+        """The whole run's loop figures (:meth:`LoopStats.summary`) and the vehicle count."""
+        return {"vehicles": len(self.vehicles), **self.stats.summary(self.k, self.dt)}
+
+    def close(self) -> None:
+        """Flush and close every vehicle's logs and links (idempotent)."""
+        for veh in self.vehicles:
+            veh.close()
+
+
+def members_for(
+    scenarios: list[Scenario], count: int, seeds: list[int] | None, first_instance: int = 0
+) -> tuple[SwarmMember, ...]:
+    """``count`` members: vehicle i flies ``scenarios[i % len(scenarios)]`` with ``seeds[i]``
+    (default: its scenario's seed + i, so that no two vehicles share a wind and noise draw) as
+    instance ``first_instance + i``."""
+    if count < 1:
+        raise ValueError(f"--count {count}: expected at least 1 vehicle")
+    last = first_instance + count - 1
+    if first_instance < 0 or last > MAX_INSTANCE:
+        raise ValueError(
+            f"--count {count} from instance {first_instance}: instances up to {last}; expected "
+            f"at most {MAX_INSTANCE} (PX4's system ids end at {MAX_INSTANCE + 1}, and the ports "
+            "of instance i are 18570+i and 14580+i)"
+        )
+    if seeds is not None and len(seeds) != count:
+        raise ValueError(f"--seeds: {len(seeds)} seeds for --count {count}; expected one each")
+    if not scenarios:
+        raise ValueError("no scenario to fly")
+    out = []
+    for i in range(count):
+        sc = scenarios[i % len(scenarios)]
+        seed = sc.seed + i if seeds is None else seeds[i]
+        out.append(SwarmMember(first_instance + i, sc, seed))
+    return tuple(out)
