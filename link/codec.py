@@ -36,6 +36,10 @@ def _now_signing_timestamp() -> int:
     return max(0, int((time.time() - _SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
+_CRC = struct.Struct("<H")
+_CRC_EXTRA_BYTE = [bytes([b]) for b in range(256)]
+
+
 class _Parser(_generated.MAVLink):  # type: ignore[misc, name-defined]
     """pymavlink's MAVLink class, with the reason for each rejected signature recorded and the
     signature verified *before* the timestamp is stored (pymavlink stores it first, so a forged
@@ -181,12 +185,28 @@ class Codec:
     # -- encoding
     def encode(self, msg: Any) -> bytes:
         """Pack a pymavlink message with our sysid/compid and the next sequence number (signed
-        when a key is set). Raises ValueError if a field does not fit its type."""
-        try:
-            buf = msg.pack(self._p)
-        except (struct.error, TypeError, IndexError) as e:
-            raise ValueError(f"cannot encode {msg.get_type()}: {e}") from e
-        self._p.seq = (self._p.seq + 1) % 256
+        when a key is set). Raises ValueError if a field does not fit its type.
+
+        Unsigned, the frame is kept on the message: another codec of the same sysid and compid
+        (a vehicle's other link) then reuses its payload, setting only its own sequence number
+        and checksum, the same bytes as a pack of its own at a fraction of the cost."""
+        p = self._p
+        unsigned = p.signing.secret_key is None
+        kept = getattr(msg, "_quadftc_frame", None) if unsigned else None
+        if kept is not None and kept[5] == p.srcSystem and kept[6] == p.srcComponent:
+            buf = bytearray(kept)
+            buf[4] = p.seq
+            crc = _generated.x25crc(bytes(buf[1:-2]))
+            crc.accumulate(_CRC_EXTRA_BYTE[msg.crc_extra])
+            buf[-2:] = _CRC.pack(crc.crc)
+        else:
+            try:
+                buf = msg.pack(p)
+            except (struct.error, TypeError, IndexError) as e:
+                raise ValueError(f"cannot encode {msg.get_type()}: {e}") from e
+            if unsigned:
+                msg._quadftc_frame = bytes(buf)
+        p.seq = (p.seq + 1) % 256
         self.stats["encoded"] += 1
         return bytes(buf)
 

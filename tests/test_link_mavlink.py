@@ -525,3 +525,27 @@ def test_fault_enums_match_the_models_codes():
 
     assert enum_codes("QFTC_FAULT_TYPE") == KIND_CODES
     assert tuple(enum_codes("QFTC_FAULT_CHANNEL")) == ACTUATOR_CHANNELS + SENSOR_CHANNELS
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seqs=st.tuples(st.integers(0, 255), st.integers(0, 255)),
+    fields=st.lists(st.floats(-1e6, 1e6, width=32), min_size=6, max_size=6),
+    boot_ms=st.integers(0, 2**32 - 1),
+)
+def test_a_second_link_reusing_a_frame_sends_the_bytes_of_its_own_pack(seqs, fields, boot_ms):
+    """A vehicle's two links encode one message: the second reuses the first's payload and
+    sets its own sequence number and checksum, byte for byte what a pack of its own gives."""
+    mav = dialect()
+    first, second, alone = Codec(7, 1), Codec(7, 1), Codec(7, 1)
+    first.mav.seq, (second.mav.seq, alone.mav.seq) = seqs[0], (seqs[1], seqs[1])
+    msg = mav.MAVLink_attitude_message(boot_ms, *fields)
+    first.encode(msg)
+    shared = second.encode(msg)
+    assert shared == alone.encode(mav.MAVLink_attitude_message(boot_ms, *fields))
+    assert [m.get_type() for m in Codec(1, 1).parse(shared)] == ["ATTITUDE"]
+    # another system's codec, or a signing one, packs its own
+    other = Codec(8, 1)
+    assert other.encode(msg)[5] == 8
+    signed = Codec(7, 1, signing_key=bytes(32))
+    assert len(signed.encode(msg)) == len(shared) + 13
