@@ -72,6 +72,8 @@ Num = Any  # float or numpy array
 
 def _f(v: ArrayLike) -> Num:
     """float for scalars, a new float64 array otherwise."""
+    if isinstance(v, float):  # a Python or numpy float: the telemetry's per-message case
+        return float(v)
     a = np.array(v, dtype=float)
     return float(a) if a.ndim == 0 else a
 
