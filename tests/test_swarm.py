@@ -96,7 +96,7 @@ def test_every_vehicle_of_a_swarm_flies_the_batch_engines_bits():
     s3 = load_scenario(paper_scenario_path(3))
     s1 = load_scenario(paper_scenario_path(1))
     members = members_for([s3, s1], 5, [11, 37, 12, 13, 14])
-    cfg = SwarmConfig(members=members, scripted=True, api=False, logic_every=5)
+    cfg = SwarmConfig(members=members, scripted=True, api=False, logic_every=5)  # 200 Hz
     swarm = Swarm(cfg)
     try:
         for _ in range(200):  # 1 s

@@ -16,10 +16,10 @@ from link.px4_ports import instance_ports
 #: default home when --home is not given: PX4 SITL's (Zurich) [deg, deg, m AMSL]
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 _INSTANCE_0 = instance_ports(0)
-#: the allowed ``logic_every`` values: divisors of 10, so that the logic's every-10-ticks and
-#: every-100-ticks duties (battery, fault announcements, geofence, link failsafes) fall on a
-#: logic tick
-LOGIC_EVERY_CHOICES = (1, 2, 5, 10)
+#: the allowed ``logic_every`` values: the divisors of 10 and the multiples of 10 that divide
+#: 100, so that the logic's every-10-ticks and every-100-ticks duties (battery, fault
+#: announcements, geofence, link failsafes) fall on logic ticks (1 kHz .. 20 Hz)
+LOGIC_EVERY_CHOICES = (1, 2, 5, 10, 20, 50)
 
 
 def parse_speed(s: str | float) -> float:

@@ -720,8 +720,8 @@ class SimVehicle:
         elif self.mode == MODE_RTL and k >= self._traj_end_k and self.armed:
             if not self.rtl_landing and self.params["RTL_LAND_DELAY"] >= 0:  # -1: it holds
                 self.land(keep_mode=True)
-        if k % 10 == 0:
-            failsafes.battery(self, 10 * self.dt)
+        if k % 10 == 0:  # logic ticks all (LOGIC_EVERY_CHOICES); a longer one drains its own
+            failsafes.battery(self, max(self.logic_every, 10) * self.dt)
         if k % 100 == 0:
             failsafes.geofence(self)
         if k % 10 == 0:

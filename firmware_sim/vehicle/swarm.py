@@ -12,6 +12,9 @@ vehicle's loop (:mod:`firmware_sim.vehicle.loop`). docs/swarm.md.
 from __future__ import annotations
 
 import gc
+import json
+import os
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -35,9 +38,10 @@ from link.px4_ports import GCS_PORT, MAX_INSTANCE, instance_ports
 
 #: a batch of at least this many vehicles runs the multi-core kernel
 PARALLEL_MIN_N = 8
-#: the default logic period of a swarm's vehicles [kernel ticks]: 100 Hz logic over a 1 kHz
-#: kernel, as PX4 runs its commander and navigator far slower than its rate controllers
-SWARM_LOGIC_EVERY = 10
+#: the default logic period of a swarm's vehicles [kernel ticks]: 50 Hz logic over a 1 kHz
+#: kernel (PX4 too runs its commander, navigator and land detector far slower than its rate
+#: controllers), and every default stream rate (at most 50 Hz) is kept
+SWARM_LOGIC_EVERY = 20
 #: ``--low-rate``: the streams faster than this are sent at this rate [Hz]
 LOW_RATE_HZ = 5.0
 
@@ -72,6 +76,9 @@ class SwarmConfig:
     #: cap the high-rate streams at LOW_RATE_HZ
     low_rate: bool = False
     home: tuple[float, float, float] = DEFAULT_HOME
+    #: append the loop's figures here as JSON lines: one a second (``"window"``) and the whole
+    #: run's at the end (``"summary"``), each with the resident memory [MB]
+    stats_path: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.members:
@@ -164,6 +171,8 @@ class Swarm:
             (v for g in self.groups for v in g.vehicles), key=lambda v: order[v.cfg.sysid - 1]
         )
         self.k_end = None if cfg.max_sim_s is None else round(cfg.max_sim_s / self.dt)
+        self._stats_failed = False
+        self._closed = False
 
     @property
     def dt(self) -> float:
@@ -193,6 +202,9 @@ class Swarm:
                     "(--first-instance moves the range)"
                 ) from e
             veh.attach_node(node)
+            # vehicle j's streams run j logic ticks ahead: a 5 Hz stream of 100 vehicles is
+            # then sent by 5 of them at each 100 Hz logic tick rather than by all 100 at one
+            node.streams.phase = len(lines) * self.n
             if self.cfg.low_rate:
                 self._lower_rates(veh)
             links = ", ".join(
@@ -249,6 +261,10 @@ class Swarm:
         self.stats.reset_run(self.k)
         perf, sleep = time.perf_counter, time.sleep
         t0, m = perf(), 0
+        # logic tick m (kernel ticks k0 + m n .. k0 + (m + 1) n - 1) is due at t0 + m period
+        self._record(
+            "start", {"t0_unix": time.time() - (perf() - t0), "k0": self.k, "period_s": period}
+        )
         next_summary = t0 + STATUS_SUMMARY_S
         next_flush = t0 + FLUSH_PERIOD_S
         while not self.stop_event.is_set():
@@ -289,6 +305,8 @@ class Swarm:
                     f"swarm rtf {s['rtf']:.3f} p99 {s['lateness_p99_us']:.0f}us "
                     f"ovr {s['overruns']} cpu {s['cpu_percent']:.0f}%"
                 )
+            if st is not None:
+                self._record("window", st)
             for veh in self.vehicles:
                 if st is not None:
                     veh.event("loop_stats", **st)
@@ -302,10 +320,37 @@ class Swarm:
         """The whole run's loop figures (:meth:`LoopStats.summary`) and the vehicle count."""
         return {"vehicles": len(self.vehicles), **self.stats.summary(self.k, self.dt)}
 
+    def _record(self, kind: str, figures: dict[str, float]) -> None:
+        """One JSON line of loop figures in ``stats_path`` (a failing write is reported once on
+        stderr, never raised: the vehicles fly on)."""
+        if self.cfg.stats_path is None or self._stats_failed:
+            return
+        rec = {"kind": kind, "t_sim": self.k * self.dt, "rss_mb": resident_mb(), **figures}
+        try:
+            with open(self.cfg.stats_path, "a", encoding="utf-8") as fh:
+                fh.write(json.dumps(rec) + "\n")
+        except OSError as e:
+            self._stats_failed = True
+            print(f"quadftc swarm: cannot write {self.cfg.stats_path}: {e}", file=sys.stderr)
+
     def close(self) -> None:
-        """Flush and close every vehicle's logs and links (idempotent)."""
+        """Record the whole run's figures, then flush and close every vehicle's logs and links
+        (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._record("summary", self.summary())
         for veh in self.vehicles:
             veh.close()
+
+
+def resident_mb() -> float | None:
+    """This process's resident memory [MB] (Linux ``/proc``; None elsewhere)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as fh:
+            pages = int(fh.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
 def members_for(

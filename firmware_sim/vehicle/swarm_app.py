@@ -8,6 +8,7 @@ bad one exits 2 with a message naming it.
 from __future__ import annotations
 
 import glob
+import os
 import signal
 import sys
 from pathlib import Path
@@ -16,7 +17,13 @@ from typing import Any
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.scenario import Scenario, load_scenario
 from firmware_sim.config.seeds import parse_seeds
-from firmware_sim.vehicle.config import DEFAULT_HOME, default_scenario, parse_hostport, parse_speed
+from firmware_sim.vehicle.config import (
+    DEFAULT_HOME,
+    LOGIC_EVERY_CHOICES,
+    default_scenario,
+    parse_hostport,
+    parse_speed,
+)
 from firmware_sim.vehicle.swarm import (
     LOW_RATE_HZ,
     SWARM_LOGIC_EVERY,
@@ -31,8 +38,8 @@ from link.px4_ports import (
     GCS_PORT,
 )
 
-#: ``--logic-hz`` choices: the kernel's 1 kHz divided by a divisor of 10
-LOGIC_HZ_CHOICES = (1000, 500, 200, 100)
+#: ``--logic-hz`` choices: the kernel's 1 kHz over each of LOGIC_EVERY_CHOICES
+LOGIC_HZ_CHOICES = tuple(1000 // n for n in LOGIC_EVERY_CHOICES)
 
 
 def configure_swarm_parser(p: Any) -> None:
@@ -94,6 +101,12 @@ def configure_swarm_parser(p: Any) -> None:
         "(for large swarms; QFTC_SR_* parameters raise one again)",
     )
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (deg, deg, m)")
+    p.add_argument(
+        "--stats",
+        metavar="FILE",
+        help="append the loop's figures as JSON lines: each second's and the whole run's, with "
+        "the resident memory",
+    )
 
 
 def scenario_files(patterns: list[str]) -> list[Path]:
@@ -146,6 +159,7 @@ def config_from_args(args: Any) -> SwarmConfig:
         logic_every=1000 // args.logic_hz,
         low_rate=args.low_rate,
         home=home,
+        stats_path=Path(args.stats) if args.stats else None,
     )
 
 
@@ -159,6 +173,10 @@ def _hostport(flag: str, text: str) -> tuple[str, int]:
 def run_swarm(args: Any) -> int:
     """Run ``quadftc swarm`` until SIGINT/SIGTERM (or ``--duration``). Returns 0, or 2 for bad
     input, a log folder that cannot be written or ports that cannot be bound."""
+    # the multi-core kernel's OpenMP threads sleep between the swarm's kernel calls instead of
+    # spinning (a core burnt while idle); read when the threading layer loads, at the first
+    # parallel call, which comes after this
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     try:
         cfg = config_from_args(args)
         swarm = Swarm(cfg)

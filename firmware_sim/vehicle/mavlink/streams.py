@@ -136,6 +136,10 @@ class Streams:
         self.veh = node.veh
         self._paused_hb = 0.0  # wall time of the last HEARTBEAT while paused
         self._st_id = 0  # id of the last chunked STATUSTEXT
+        #: the schedule's offset [ticks]: a stream of interval e goes at the ticks k with
+        #: (k + phase) % e == 0. 0 for a vehicle alone; a swarm spreads its vehicles' phases so
+        #: that their streams do not all fall on the same logic tick
+        self.phase = 0
         self._builders: dict[int, Callable[[], Any]] = {
             MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -197,7 +201,8 @@ class Streams:
         queued STATUSTEXTs, one datagram per link; a stream due at several of those ticks is
         sent once (its rate is then at most the logic rate)."""
         veh = self.veh
-        k = veh.sim.k - 1  # the tick just stepped: the first tick emits every stream
+        # the tick just stepped (the first tick emits every stream), on the schedule's phase
+        k = veh.sim.k - 1 + self.phase
         span = veh.logic_every
         self.node.report_rejections()
         texts = []
