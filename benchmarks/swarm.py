@@ -111,7 +111,8 @@ def run_once(count: int, args: argparse.Namespace) -> dict[str, Any]:
             "--speed", str(args.speed), "--gcs-udp", f"127.0.0.1:{port}",
             "--first-instance", str(args.first_instance), "--stats", str(stats),
             "--logic-hz", str(args.logic_hz),
-        ] + (["--low-rate"] if args.low_rate else [])  # fmt: skip
+        ]  # fmt: skip
+        cmd += (["--low-rate"] if args.low_rate else []) + (["--no-api"] if args.no_api else [])
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         proc = subprocess.Popen(
             cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
@@ -158,6 +159,8 @@ def run_once(count: int, args: argparse.Namespace) -> dict[str, Any]:
         "latency_p99_us": float(np.percentile(lat_arr, 99)),
         "rss_mb": summary["rss_mb"],
         "low_rate": args.low_rate,
+        "logic_hz": args.logic_hz,
+        "api_links": not args.no_api,
         "minutes": _per_minute(recs) if args.soak else None,
     }
 
@@ -226,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--count", type=int, nargs="+", default=[10, 100])
     p.add_argument("--duration", type=float, default=60.0, help="wall seconds per run")
     p.add_argument("--speed", default="1")
-    p.add_argument("--logic-hz", type=int, default=100)
+    p.add_argument("--logic-hz", type=int, default=50)
     p.add_argument("--low-rate", action="store_true")
+    p.add_argument("--no-api", action="store_true", help="the swarm's --no-api (GCS links only)")
     p.add_argument("--first-instance", type=int, default=FIRST_INSTANCE)
     p.add_argument("--find-max", action="store_true")
     p.add_argument("--soak", action="store_true", help="also a per-minute table of the run")

@@ -173,6 +173,8 @@ class Swarm:
         self.k_end = None if cfg.max_sim_s is None else round(cfg.max_sim_s / self.dt)
         self._stats_failed = False
         self._closed = False
+        self._paced = (0.0, 0.0)  # run's pacing origin [s, perf_counter] and logic period [s]
+        self._steps = 0  # logic ticks run by the paced loop, but the last one
 
     @property
     def dt(self) -> float:
@@ -267,7 +269,9 @@ class Swarm:
         )
         next_summary = t0 + STATUS_SUMMARY_S
         next_flush = t0 + FLUSH_PERIOD_S
+        self._paced = (t0, period)
         while not self.stop_event.is_set():
+            self._steps = m
             if period:
                 deadline = t0 + m * period
                 now = perf()
@@ -317,8 +321,17 @@ class Swarm:
                     veh.logs.check_errors()
 
     def summary(self) -> dict[str, float]:
-        """The whole run's loop figures (:meth:`LoopStats.summary`) and the vehicle count."""
-        return {"vehicles": len(self.vehicles), **self.stats.summary(self.k, self.dt)}
+        """The whole run's loop figures (:meth:`LoopStats.summary`) and the vehicle count. The
+        real-time factor is the simulated time of the logic ticks run over the wall time to the
+        end of the last one's period (or to now, when later): a loop on time gives exactly the
+        speed, however long a logic tick (the figure of the wall time to now alone runs up to
+        one logic tick ahead)."""
+        out = {"vehicles": len(self.vehicles), **self.stats.summary(self.k, self.dt)}
+        t0, period = self._paced
+        if period and self._steps:
+            wall = max(time.perf_counter() - t0, (self._steps + 1) * period)
+            out["rtf"] = (self.k - self.stats.run_k0) * self.dt / wall
+        return out
 
     def _record(self, kind: str, figures: dict[str, float]) -> None:
         """One JSON line of loop figures in ``stats_path`` (a failing write is reported once on
