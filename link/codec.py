@@ -189,7 +189,8 @@ class Codec:
 
         Unsigned, the frame is kept on the message: another codec of the same sysid and compid
         (a vehicle's other link) then reuses its payload, setting only its own sequence number
-        and checksum, the same bytes as a pack of its own at a fraction of the cost."""
+        and checksum, the same bytes as a pack of its own at a fraction of the cost. So a message
+        must not be changed once encoded: build a new one (the telemetry builds each anew)."""
         p = self._p
         unsigned = p.signing.secret_key is None
         kept = getattr(msg, "_quadftc_frame", None) if unsigned else None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import socket
 import subprocess
@@ -61,7 +62,8 @@ def test_a_batch_member_is_its_vehicles_rows_and_faults_go_to_it_alone():
     batch.advance(10, np.zeros((3, 10, 18)))
     assert [s.channel for s in batch.active_faults(1)] == ["fa2"]
     assert batch.active_faults(0) == batch.active_faults(2) == []  # inert copies elsewhere
-    assert all(f.n == n + 1 for f, n in zip(batch.faults, n_before, strict=True))
+    # the others' schedules are untouched: their segment numbers and noise are their own
+    assert [f.n for f in batch.faults] == [n_before[0], n_before[1] + 1, n_before[2]]
     assert member.faults[0].segments[i].channel == "fa2"
     assert member.clear_faults("fa2") == 1 and batch.active_faults(1) == []
     with pytest.raises(SharedInBatch, match="shared by every vehicle"):
@@ -316,3 +318,86 @@ def _port_block(n: int) -> tuple[list[socket.socket], int]:
             for s in socks:
                 s.close()
     pytest.skip(f"no block of {n} free ports on loopback")
+
+
+def test_a_vehicle_refuses_a_logic_period_that_misses_its_duties():
+    from firmware_sim.vehicle.config import VehicleConfig
+    from firmware_sim.vehicle.core import SimVehicle
+
+    with pytest.raises(ValueError, match=r"logic_every: got 4; expected one of \(1, 2, 5, 10"):
+        SimVehicle(VehicleConfig(logic_every=4, bind_gcs=None, bind_api=None))
+
+
+def test_scenarios_go_round_the_vehicles_and_low_rate_caps_the_streams(tmp_path):
+    for name in ("b", "a"):
+        (tmp_path / f"{name}.toml").write_text(
+            paper_scenario_path(1).read_text().replace('name = "', f'name = "{name}-', 1)
+        )
+    argv = ["--count", "3", "--scenarios", str(tmp_path), "--no-api", "--low-rate"]
+    argv += ["--first-instance", "240", "--gcs-udp", f"127.0.0.1:{free_port()}"]
+    cfg = config_from_args(_args(*argv))
+    assert [m.scenario.name.split("-")[0] for m in cfg.members] == ["a", "b", "a"]
+    assert [m.seed for m in cfg.members] == [cfg.members[0].scenario.seed + i for i in range(3)]
+    swarm = Swarm(cfg)
+    try:
+        swarm.open()
+        veh = swarm.vehicles[2]
+        assert veh.params["QFTC_SR_ATT"] == 5.0 and veh.params["QFTC_SR_HB"] == 1.0
+        assert [v.node.streams.phase for v in swarm.vehicles] == [0, 20, 40]
+        assert len(swarm.groups) == 2 and swarm.groups[0].batch.N == 2
+    finally:
+        swarm.close()
+
+
+def test_the_stats_file_has_the_start_each_second_and_the_summary(tmp_path):
+    stats = tmp_path / "stats.jsonl"
+    argv = ["--count", "2", "--no-api", "--first-instance", "242", "--duration", "1.5"]
+    argv += ["--gcs-udp", f"127.0.0.1:{free_port()}", "--stats", str(stats)]
+    assert run_swarm(_args(*argv)) == 0
+    recs = [json.loads(line) for line in stats.read_text().splitlines()]
+    kinds = [r["kind"] for r in recs]
+    assert kinds[0] == "start" and kinds[-1] == "summary" and "window" in kinds
+    start, summary = recs[0], recs[-1]
+    assert start["period_s"] == pytest.approx(0.02) and start["k0"] == 20
+    assert summary["vehicles"] == 2 and summary["ticks"] == 1480
+    assert {"rtf", "lateness_p99_us", "overruns", "cpu_percent"} <= set(summary)
+    assert summary["rss_mb"] is None or summary["rss_mb"] > 10
+
+
+def test_a_vehicle_stopped_inside_a_logic_tick_logs_no_tick_after_its_stop(tmp_path):
+    """The kernel stops a vehicle whose angle passes 1.5 rad at the tick it does: its state log
+    keeps the ticks it flew, that tick's row and none of the logic tick's later ones; the
+    vehicle beside it logs every tick."""
+    from firmware_sim.vehicle.statelog import read_state_log
+
+    sc = load_scenario(paper_scenario_path(1))
+    cfg = SwarmConfig(
+        members=members_for([sc], 2, [0, 1], 243), scripted=True, api=False, log_dir=tmp_path
+    )
+    swarm = Swarm(cfg)
+    try:
+        for _ in range(3):
+            swarm.step()
+        swarm.vehicles[1].sim.x[0, 0] = 1.6  # phi past the divergence limit
+        swarm.step()
+    finally:
+        swarm.close()
+    flew = read_state_log(tmp_path / "vehicle-245" / "state.bin")
+    beside = read_state_log(tmp_path / "vehicle-244" / "state.bin")
+    assert beside["k"].tolist() == list(range(1, 81))
+    # 60 ticks, then the stopped one: its row is the state it diverged from
+    assert flew["k"].tolist() == list(range(1, 62))
+    assert flew["x"][-1, 0] == pytest.approx(1.6)
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["--duration", "inf"], "--duration inf: expected a finite time"),
+        (["--home", "47.3,x,400"], "--home '47.3,x,400': expected LAT,LON,ALT"),
+        (["--stats", "/proc/no/such/stats.jsonl"], "cannot write /proc/no/such/stats.jsonl"),
+    ],
+)
+def test_more_bad_input_exits_2_naming_it(capsys, argv, expected):
+    assert run_swarm(_args("--count", "1", *argv)) == 2
+    assert expected in capsys.readouterr().err

@@ -269,7 +269,9 @@ class Simulation:
             L = max(f.noise_buf.size for f in self.faults)
             self.fnoise = np.zeros((self.N, L))
             for i, f in enumerate(self.faults):
-                self.ftab[i] = f.table
+                rows = f.table.shape[0]
+                self.ftab[i, :rows] = f.table
+                self.ftab[i, rows:] = 0.0  # empty rows (kind 0): never active
                 self.fnoise[i, : f.noise_buf.size] = f.noise_buf
 
     def _wind_noise(self, k0: int, k1: int) -> tuple[np.ndarray, int]:
@@ -345,13 +347,11 @@ class Simulation:
             seg = dataclasses.replace(seg, start_s=k_on * self.dt, end_s=end)
         idx = -1
         for i, f in enumerate(self.faults):
+            # the others' schedules stay as they were: their segment numbers, their noise
+            # streams (seeded by segment number) and their segment limit are their own; the
+            # kernel's table pads shorter schedules with empty rows
             if vehicles is None or i in vehicles:
                 idx = f.add(seg)
-            else:  # keep tables aligned across the batch: an inert copy elsewhere
-                idx = f.add(
-                    dataclasses.replace(seg, start_s=seg.start_s, end_s=seg.start_s + self.dt)
-                )
-                f.end(idx, 0)
         self._regrow_fault_tables()
         return idx
 
@@ -381,7 +381,7 @@ class Simulation:
         return [f.segments[i] for i in f.active(self.k)]
 
     def _regrow_fault_tables(self) -> None:
-        S = self.faults[0].table.shape[0]
+        S = max(f.table.shape[0] for f in self.faults)
         if S != self.ftab.shape[1]:
             old_h, old_s = self.fhold, self.fhold_set
             self.ftab = np.zeros((self.N, S, N_COLS))

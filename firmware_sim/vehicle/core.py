@@ -654,9 +654,8 @@ class SimVehicle:
         self.after_step(self.sim.take_log()[0])
 
     def reference_rows(self, n: int) -> np.ndarray:
-        """The next ``n`` ticks' reference rows, shape (n, REF_SIZE), after the pending gain
-        changes are applied; a non-finite row is never fed to the controller
-        (:func:`divergence.nonfinite_reference`)."""
+        """The next ``n`` ticks' reference rows (n, REF_SIZE), after the pending gain changes;
+        a non-finite row is never fed to the controller (:func:`divergence.nonfinite_reference`)."""
         self.tuning.apply_pending()
         k = self.sim.k
         rows = None
@@ -681,20 +680,21 @@ class SimVehicle:
     def after_step(self, log_rows: np.ndarray) -> None:
         """After the kernel stepped this logic tick's ticks: their log rows (shape (n,
         LOG_WIDTH), one per tick) go to the state log, then the mode logic runs."""
-        sim = self.sim
-        wall = time.time()
+        sim, wall, k_first = self.sim, time.time(), self.sim.k - log_rows.shape[0]
         self.last_wall_unix = wall
-        n = log_rows.shape[0]
-        if n:
-            self.last_row = log_rows[-1]
-            if self.scripted:
-                self.ref_row = self.last_row[LOG_SLICES["ref"]]
-            state_log = self.logs.state_log
-            if state_log is not None:
-                armed, mode = float(sim.armed[0]), custom_mode(self.mode)
-                for j in range(n):
-                    extra = (sim.k - n + 1 + j, wall, armed, mode)
-                    state_log.append(np.concatenate([log_rows[j], extra]))
+        if sim.div_k[0] >= 0:  # stopped in these ticks: none after the tick it stopped at
+            log_rows = log_rows[: max(sim.div_k[0] - k_first, 1)]
+        if log_rows.shape[0] == 0:  # nothing stepped (never in the loops)
+            return self._mode_logic()
+        self.last_row = log_rows[-1]
+        if self.scripted:
+            self.ref_row = self.last_row[LOG_SLICES["ref"]]
+        state_log = self.logs.state_log
+        if state_log is not None:  # the k column: the tick's end
+            armed, mode = float(sim.armed[0]), custom_mode(self.mode)
+            for j in range(log_rows.shape[0]):
+                extra = (k_first + 1 + j, wall, armed, mode)
+                state_log.append(np.concatenate([log_rows[j], extra]))
         self._mode_logic()
 
     def _mode_logic(self) -> None:

@@ -174,6 +174,8 @@ class Swarm:
         self._stats_failed = False
         self._closed = False
         self._paced = (0.0, 0.0)  # run's pacing origin [s, perf_counter] and logic period [s]
+        #: wall time spent in the kernel calls [s]
+        self.kernel_s = 0.0
         self._steps = 0  # logic ticks run by the paced loop, but the last one
 
     @property
@@ -241,7 +243,9 @@ class Swarm:
                     if veh.node is not None:
                         veh.node.poll()
                     g.refs[j] = veh.reference_rows(n)
+                t_kernel = time.perf_counter()
                 g.batch.advance(n, g.refs)
+                self.kernel_s += time.perf_counter() - t_kernel
             for g in self.groups:
                 logs = g.batch.take_log()
                 for j, veh in enumerate(g.vehicles):
@@ -261,6 +265,7 @@ class Swarm:
         gc.freeze()
         self.step()  # outside the pacing: it may load or compile the kernels
         self.stats.reset_run(self.k)
+        self.kernel_s = 0.0
         perf, sleep = time.perf_counter, time.sleep
         t0, m = perf(), 0
         # logic tick m (kernel ticks k0 + m n .. k0 + (m + 1) n - 1) is due at t0 + m period
@@ -285,8 +290,8 @@ class Swarm:
             if period and perf() > t0 + m * period:
                 self.stats.overruns += 1
             if self.k % 100 == 0:
-                self._periodic(next_summary, next_flush)
                 now = perf()
+                self._periodic(now >= next_summary, now >= next_flush)
                 if now >= next_summary:
                     next_summary += STATUS_SUMMARY_S
                 if now >= next_flush:
@@ -294,16 +299,15 @@ class Swarm:
             if self.k_end is not None and self.k >= self.k_end:
                 break
 
-    def _periodic(self, next_summary: float, next_flush: float) -> None:
+    def _periodic(self, summary_due: bool, flush_due: bool) -> None:
         """Every 100 ticks: each vehicle's link failsafes; the loop figures; when due, the
         STATUSTEXT summary on every vehicle and the logs' flush."""
         with self.lock:
             for veh in self.vehicles:
                 veh.link_failsafes()
             st = self.stats.roll(self.k, self.dt)
-            now = time.perf_counter()
             summary = ""
-            if now >= next_summary:
+            if summary_due:
                 s = self.stats.last
                 summary = (
                     f"swarm rtf {s['rtf']:.3f} p99 {s['lateness_p99_us']:.0f}us "
@@ -316,7 +320,7 @@ class Swarm:
                     veh.event("loop_stats", **st)
                 if summary:
                     veh.say(MAV_SEVERITY_INFO, summary)
-                if self.cfg.log_dir is not None and now >= next_flush:
+                if self.cfg.log_dir is not None and flush_due:
                     veh.flush()
                     veh.logs.check_errors()
 
@@ -327,6 +331,8 @@ class Swarm:
         speed, however long a logic tick (the figure of the wall time to now alone runs up to
         one logic tick ahead)."""
         out = {"vehicles": len(self.vehicles), **self.stats.summary(self.k, self.dt)}
+        # the kernel calls' share of the wall time, in percent of one core's time
+        out["kernel_percent"] = 100.0 * self.kernel_s / out["wall_s"] if out["wall_s"] else 0.0
         t0, period = self._paced
         if period and self._steps:
             wall = max(time.perf_counter() - t0, (self._steps + 1) * period)
@@ -349,9 +355,9 @@ class Swarm:
     def close(self) -> None:
         """Record the whole run's figures, then flush and close every vehicle's logs and links
         (idempotent)."""
-        if not self._closed:
-            self._closed = True
+        if not self._closed and self._paced[0]:  # a run was flown
             self._record("summary", self.summary())
+        self._closed = True
         for veh in self.vehicles:
             veh.close()
 

@@ -8,6 +8,7 @@ bad one exits 2 with a message naming it.
 from __future__ import annotations
 
 import glob
+import math
 import os
 import signal
 import sys
@@ -140,12 +141,18 @@ def config_from_args(args: Any) -> SwarmConfig:
     seeds = parse_seeds(args.seeds) if args.seeds else None
     home = DEFAULT_HOME
     if args.home:
-        parts = [float(v) for v in str(args.home).split(",")]
-        if len(parts) != 3:
-            raise ValueError("--home: expected LAT,LON,ALT")
+        try:
+            parts = [float(v) for v in str(args.home).split(",")]
+        except ValueError:
+            parts = []
+        if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
+            raise ValueError(f"--home {args.home!r}: expected LAT,LON,ALT (deg, deg, m)")
         home = (parts[0], parts[1], parts[2])
-    if args.duration is not None and not args.duration > 0:
-        raise ValueError(f"--duration {args.duration}: expected a time > 0 [s]")
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ValueError(f"--duration {args.duration}: expected a finite time > 0 [s]")
+    if args.stats:  # appended to as the swarm flies: refused now rather than then
+        with open(args.stats, "a", encoding="utf-8"):
+            pass
     return SwarmConfig(
         members=members_for(scenarios, args.count, seeds, args.first_instance),
         speed=parse_speed(args.speed),
@@ -184,7 +191,8 @@ def run_swarm(args: Any) -> int:
         print(f"quadftc swarm: {e}", file=sys.stderr)
         return 2
     except OSError as e:
-        print(f"quadftc swarm: cannot write the log folder {args.log}: {e}", file=sys.stderr)
+        what = e.filename or args.log
+        print(f"quadftc swarm: cannot write {what}: {e.strerror or e}", file=sys.stderr)
         return 2
 
     def stop(_sig: int, _frm: Any) -> None:

@@ -201,7 +201,8 @@ class Streams:
         queued STATUSTEXTs, one datagram per link; a stream due at several of those ticks is
         sent once (its rate is then at most the logic rate)."""
         veh = self.veh
-        # the tick just stepped (the first tick emits every stream), on the schedule's phase
+        # the tick just stepped, on the schedule's phase (at phase 0 the first tick emits every
+        # stream; a phased vehicle's first HEARTBEAT comes within its interval)
         k = veh.sim.k - 1 + self.phase
         span = veh.logic_every
         self.node.report_rejections()
