@@ -9,6 +9,7 @@ of thousands of messages a second), then stops the swarm with SIGTERM and report
 
 * ``vehicles``; ``rtf``, ``lateness_p50_us``, ``lateness_p99_us``, ``lateness_max_us``,
   ``overruns``, ``cpu_percent``: the swarm's whole-run loop figures (its ``--stats`` summary);
+  ``kernel_percent``: its kernel calls' wall time, in percent of the run's;
 * ``msgs_per_s``: messages received per second, all vehicles; ``heard``: vehicles heard;
 * ``latency_p99_us`` (and p50): from the deadline of the logic tick that produced an ATTITUDE
   sample (the ``--stats`` start record gives the pacing origin) to its arrival, same clock;
@@ -154,6 +155,7 @@ def run_once(count: int, args: argparse.Namespace) -> dict[str, Any]:
         "lateness_max_us": summary["lateness_max_us"],
         "overruns": summary["overruns"],
         "cpu_percent": summary["cpu_percent"],
+        "kernel_percent": summary.get("kernel_percent"),
         "msgs_per_s": n_msgs / wall,
         "latency_p50_us": float(np.percentile(lat_arr, 50)),
         "latency_p99_us": float(np.percentile(lat_arr, 99)),
@@ -218,7 +220,8 @@ def _line(r: dict[str, Any]) -> str:
     return (
         f"N={r['vehicles']:4d} heard {r['heard']:4d} rtf {r['rtf']:.4f} lateness p50 "
         f"{r['lateness_p50_us']:.0f} p99 {r['lateness_p99_us']:.0f} max "
-        f"{r['lateness_max_us']:.0f} us, overruns {r['overruns']}, cpu {r['cpu_percent']:.0f} %, "
+        f"{r['lateness_max_us']:.0f} us, overruns {r['overruns']}, cpu {r['cpu_percent']:.0f} % "
+        f"(kernel {r['kernel_percent'] or 0:.0f} %), "
         f"{r['msgs_per_s']:.0f} msg/s, latency p99 {r['latency_p99_us']:.0f} us, "
         f"rss {r['rss_mb']:.0f} MB" + ("" if r.get("holds", True) else "  (misses)")
     )

@@ -31,6 +31,7 @@ from firmware_sim.vehicle.mavlink.links import StreamIntervals
 from firmware_sim.vehicle.mavlink.streams import Streams
 from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
 from firmware_sim.vehicle.swarm_app import config_from_args, configure_swarm_parser, run_swarm
+from ground_station import gcs
 from ground_station.client import Vehicle
 from ground_station.gcs.fleet import UdpFleet
 from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
@@ -401,3 +402,39 @@ def test_a_vehicle_stopped_inside_a_logic_tick_logs_no_tick_after_its_stop(tmp_p
 def test_more_bad_input_exits_2_naming_it(capsys, argv, expected):
     assert run_swarm(_args("--count", "1", *argv)) == 2
     assert expected in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_over_zenoh_each_vehicle_of_a_swarm_has_its_own_keys(capsys):
+    """Every vehicle's own session connects to a router: ``gcs watch --all`` over Zenoh lists
+    the three, a client on vehicle 2's keys flies it alone."""
+    from link.router import start_router_process
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = start_router_process(ep)
+    swarm = _start_swarm(
+        "--count", "3", "--first-instance", "246", "--speed", "2", "--no-api",
+        "--gcs-udp", f"127.0.0.1:{free_port()}", "--zenoh-connect", ep,
+    )  # fmt: skip
+    try:
+        with Vehicle.connect(f"zenoh://{ep}/248?mode=client", sysid=248, timeout=120) as v:
+            v.wait_ready(30)
+            v.arm(timeout=30)
+            v.takeoff(1.0)
+            v.wait_mode("AUTO.LOITER", 60)
+            capsys.readouterr()
+            url = f"zenoh://{ep}?mode=client"
+            assert gcs.main(["watch", "--all", "--duration", "3", "--url", url]) == 0
+            rows = [ln.split() for ln in capsys.readouterr().out.splitlines()]
+            listed = {r[0]: r[3] for r in rows if r and r[0] in ("247", "248", "249")}
+            assert listed == {"247": "no", "248": "yes", "249": "no"}, rows  # armed column
+            v.land()
+            v.wait_disarmed(120)
+    finally:
+        assert stop_process(swarm) == 0
+        stop_process(router)
+
+
+def test_a_swarm_refuses_to_listen_on_one_zenoh_endpoint(capsys):
+    assert run_swarm(_args("--count", "2", "--zenoh", "tcp/127.0.0.1:7447")) == 2
+    assert "quadftc router --listen tcp/127.0.0.1:7447" in capsys.readouterr().err

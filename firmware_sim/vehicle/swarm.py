@@ -76,6 +76,11 @@ class SwarmConfig:
     #: cap the high-rate streams at LOW_RATE_HZ
     low_rate: bool = False
     home: tuple[float, float, float] = DEFAULT_HOME
+    #: Zenoh endpoints every vehicle's own session connects to (a router, ``quadftc router``),
+    #: its mode ("client" towards a router, or "peer") and a json5 config loaded first
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_mode: str = "client"
+    zenoh_config: str | None = None
     #: append the loop's figures here as JSON lines: one a second (``"window"``) and the whole
     #: run's at the end (``"summary"``), each with the resident memory [MB]
     stats_path: Path | None = None
@@ -119,6 +124,9 @@ class SwarmConfig:
             scripted=self.scripted,
             max_sim_s=self.max_sim_s,
             logic_every=self.logic_every,
+            zenoh_connect=self.zenoh_connect,
+            zenoh_mode=self.zenoh_mode,
+            zenoh_config=self.zenoh_config,
         )
 
 
@@ -195,15 +203,17 @@ class Swarm:
         for veh in self.vehicles:
             try:
                 node = MavNode(veh)
-            except OSError as e:
+            except (OSError, ValueError) as e:
                 self.close_links()
+                who = f"vehicle {veh.cfg.sysid} (instance {veh.cfg.sysid - 1})"
+                if "Zenoh" in str(e):
+                    raise OSError(f"{who}: cannot open Zenoh: {e}") from e
                 ports = f"{veh.cfg.bind_gcs[1]}" + (
                     f", {veh.cfg.bind_api[1]}" if veh.cfg.bind_api else ""
                 )
                 raise OSError(
-                    f"vehicle {veh.cfg.sysid} (instance {veh.cfg.sysid - 1}): cannot bind its "
-                    f"ports {ports}: {e.strerror or e}; is another vehicle or swarm using them? "
-                    "(--first-instance moves the range)"
+                    f"{who}: cannot bind its ports {ports}: {getattr(e, 'strerror', None) or e}; "
+                    "is another vehicle or swarm using them? (--first-instance moves the range)"
                 ) from e
             veh.attach_node(node)
             # vehicle j's streams run j logic ticks ahead: a 5 Hz stream of 100 vehicles is

@@ -103,6 +103,29 @@ def configure_swarm_parser(p: Any) -> None:
     )
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (deg, deg, m)")
     p.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also serve each vehicle over Zenoh, its own session connecting to ENDPOINT (a "
+        "router: quadftc router); repeatable",
+    )
+    p.add_argument(
+        "--zenoh-mode",
+        choices=("client", "peer"),
+        default="client",
+        help="the vehicles' Zenoh session mode (default client, towards a router)",
+    )
+    p.add_argument("--zenoh-config", metavar="FILE", help="json5 Zenoh config loaded first")
+    p.add_argument(
+        "--zenoh",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="refused: the vehicles cannot all listen on one endpoint; run quadftc router "
+        "there and use --zenoh-connect",
+    )
+    p.add_argument(
         "--stats",
         metavar="FILE",
         help="append the loop's figures as JSON lines: each second's and the whole run's, with "
@@ -131,6 +154,11 @@ def scenario_files(patterns: list[str]) -> list[Path]:
 def config_from_args(args: Any) -> SwarmConfig:
     """A :class:`SwarmConfig` from parsed arguments; raises ValueError or ConfigError naming
     the flag or the scenario file (and its key) that is wrong."""
+    if args.zenoh:
+        raise ValueError(
+            f"--zenoh {args.zenoh[0]}: a swarm's vehicles cannot all listen on one endpoint; run "
+            f"`quadftc router --listen {args.zenoh[0]}` and pass --zenoh-connect {args.zenoh[0]}"
+        )
     scenarios: list[Scenario]
     if args.scenarios:
         scenarios = [load_scenario(f) for f in scenario_files(args.scenarios)]
@@ -167,6 +195,9 @@ def config_from_args(args: Any) -> SwarmConfig:
         low_rate=args.low_rate,
         home=home,
         stats_path=Path(args.stats) if args.stats else None,
+        zenoh_connect=tuple(args.zenoh_connect),
+        zenoh_mode=args.zenoh_mode,
+        zenoh_config=args.zenoh_config,
     )
 
 
