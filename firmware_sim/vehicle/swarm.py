@@ -208,12 +208,9 @@ class Swarm:
                 who = f"vehicle {veh.cfg.sysid} (instance {veh.cfg.sysid - 1})"
                 if "Zenoh" in str(e):
                     raise OSError(f"{who}: cannot open Zenoh: {e}") from e
-                ports = f"{veh.cfg.bind_gcs[1]}" + (
-                    f", {veh.cfg.bind_api[1]}" if veh.cfg.bind_api else ""
-                )
                 raise OSError(
-                    f"{who}: cannot bind its ports {ports}: {getattr(e, 'strerror', None) or e}; "
-                    "is another vehicle or swarm using them? (--first-instance moves the range)"
+                    f"{who}: {getattr(e, 'strerror', None) or e}; another vehicle or swarm may "
+                    "hold its ports (--first-instance moves the range)"
                 ) from e
             veh.attach_node(node)
             # vehicle j's streams run j logic ticks ahead: a 5 Hz stream of 100 vehicles is
