@@ -12,12 +12,12 @@ import time
 from pathlib import Path
 
 import pytest
-from vehicle_processes import start_vehicle, stop_process
+from vehicle_processes import heartbeats, start_vehicle, stop_process
 
 from firmware_sim.vehicle.app import config_from_args, configure_parser
 from ground_station import gcs
 from ground_station.client import Vehicle
-from ground_station.gcs.fleet import HEARTBEAT_TIMEOUT_S, UdpFleet
+from ground_station.gcs.fleet import HEARTBEAT_TIMEOUT_S
 from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
 from link.px4_ports import MAX_INSTANCE, instance_ports
 from link.udp import free_port
@@ -95,19 +95,6 @@ def fleet():
             _stop(p)
 
 
-def _heartbeats(port: int, seconds: float) -> dict[str, object]:
-    """The latest HEARTBEAT of every vehicle heard on ``port`` within ``seconds``."""
-    state: dict[str, dict] = {}
-    listener = UdpFleet(("127.0.0.1", port), 190)
-    try:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            listener.poll(state, 0.05)
-    finally:
-        listener.close()
-    return {v: st["HEARTBEAT"] for v, st in state.items() if "HEARTBEAT" in st}
-
-
 @pytest.mark.slow
 def test_watch_all_lists_every_vehicle_sending_to_the_port_and_marks_one_that_goes(fleet):
     port, procs = fleet
@@ -152,7 +139,7 @@ def test_a_client_on_the_shared_port_commands_its_own_vehicle_only(fleet):
         assert v.armed
     armed = {
         vid: bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
-        for vid, hb in _heartbeats(port, 4.0).items()
+        for vid, hb in heartbeats(port, 4.0).items()
     }
     assert armed == {"1": False, "2": True, "3": False}
 
@@ -193,7 +180,7 @@ def test_one_program_flies_two_vehicles_at_once_on_their_api_ports():
             assert two.position_ned[2] == pytest.approx(-2.5, abs=0.05)
             armed = {
                 vid: bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
-                for vid, hb in _heartbeats(gcs_port, 3.0).items()
+                for vid, hb in heartbeats(gcs_port, 3.0).items()
             }
             assert armed == {"1": True, "2": True}
             for v in (one, two):

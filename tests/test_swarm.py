@@ -14,13 +14,12 @@ import os
 import socket
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
-from vehicle_processes import stop_process
+from vehicle_processes import heartbeats, stop_process
 
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
 from firmware_sim.model.faults import FaultSegment
@@ -33,7 +32,6 @@ from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
 from firmware_sim.vehicle.swarm_app import config_from_args, configure_swarm_parser, run_swarm
 from ground_station import gcs
 from ground_station.client import Vehicle
-from ground_station.gcs.fleet import UdpFleet
 from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
 from link.udp import free_port
 
@@ -179,18 +177,6 @@ def _start_swarm(*args: str) -> subprocess.Popen:
     )
 
 
-def _heartbeats(port: int, seconds: float) -> dict[str, object]:
-    state: dict[str, dict] = {}
-    listener = UdpFleet(("127.0.0.1", port), 190)
-    try:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            listener.poll(state, 0.05)
-    finally:
-        listener.close()
-    return {v: st["HEARTBEAT"] for v, st in state.items() if "HEARTBEAT" in st}
-
-
 @pytest.mark.slow
 def test_one_vehicle_of_a_swarm_flies_and_takes_a_fault_while_the_others_wait():
     gcs_port, api_base = free_port(), free_port()
@@ -208,7 +194,7 @@ def test_one_vehicle_of_a_swarm_flies_and_takes_a_fault_while_the_others_wait():
             v.takeoff(1.5)
             v.wait_mode("AUTO.LOITER", 60)
             assert v.position_ned[2] == pytest.approx(-1.5, abs=0.05)
-            beats = _heartbeats(gcs_port, 3.0)
+            beats = heartbeats(gcs_port, 3.0)
             assert sorted(beats) == ["201", "202", "203", "204"]
             armed = {s: bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED) for s, hb in beats.items()}
             assert armed == {"201": False, "202": False, "203": True, "204": False}
@@ -293,7 +279,7 @@ def test_mavsdk_flies_vehicle_37_of_50_offboard_while_its_neighbours_hover():
             assert gcs.mode == "AUTO.LOITER" and gcs.armed
             assert gcs.position_ned[2] == pytest.approx(-1.0, abs=0.05)
             gcs.close()
-        beats = _heartbeats(gcs_port, 2.0)
+        beats = heartbeats(gcs_port, 2.0)
         armed = {s for s, hb in beats.items() if hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED}
         assert len(beats) == 50 and armed == {"136", "138"}
     finally:

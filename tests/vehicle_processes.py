@@ -1,13 +1,16 @@
 """Vehicle processes for the end-to-end tests: ``python -m firmware_sim`` of this checkout, its
-output discarded, and a bounded stop. Each test file passes the links it wants (loopback, free
-ports)."""
+output discarded, a bounded stop, and the heartbeats of a fleet heard on a ground-station port.
+Each test file passes the links it wants (loopback, free ports)."""
 
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+from ground_station.gcs.fleet import UdpFleet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,3 +36,17 @@ def stop_process(p: subprocess.Popen) -> int | None:
             p.kill()
             p.wait(5)
     return p.returncode
+
+
+def heartbeats(port: int, seconds: float) -> dict[str, object]:
+    """The latest HEARTBEAT of every vehicle heard on loopback ``port`` within ``seconds``, by
+    system id (as a string)."""
+    state: dict[str, dict] = {}
+    listener = UdpFleet(("127.0.0.1", port), 190)
+    try:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            listener.poll(state, 0.05)
+    finally:
+        listener.close()
+    return {v: st["HEARTBEAT"] for v, st in state.items() if "HEARTBEAT" in st}

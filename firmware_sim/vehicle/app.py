@@ -20,6 +20,7 @@ from firmware_sim.sim.kernel import LOG_WIDTH
 from firmware_sim.vehicle.config import (
     DEFAULT_HOME,
     VehicleConfig,
+    parse_home,
     parse_hostport,
     parse_speed,
     read_signing_key,
@@ -127,12 +128,7 @@ def config_from_args(args: Any) -> VehicleConfig:
     """A :class:`VehicleConfig` from parsed arguments (raises ValueError / ConfigError)."""
     if getattr(args, "start_paused", False) and not args.scripted:
         raise ValueError("--start-paused: needs --scripted (only a scripted flight can wait)")
-    home = DEFAULT_HOME
-    if args.home:
-        parts = [float(v) for v in str(args.home).split(",")]
-        if len(parts) != 3:
-            raise ValueError("--home: expected LAT,LON,ALT")
-        home = (parts[0], parts[1], parts[2])
+    home = parse_home(args.home) if args.home else DEFAULT_HOME
     ports = instance_ports(getattr(args, "instance", 0))
     if args.sysid is not None and not 1 <= args.sysid <= MAX_SYSID:
         raise ValueError(f"--sysid {args.sysid}: expected 1..{MAX_SYSID} (PX4's MAV_SYS_ID range)")

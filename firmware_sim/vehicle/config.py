@@ -45,6 +45,17 @@ def parse_hostport(s: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
     return (host or default_host), p
 
 
+def parse_home(text: str) -> tuple[float, float, float]:
+    """``--home``: "LAT,LON,ALT" [deg, deg, m AMSL] -> a tuple; ValueError naming it otherwise."""
+    try:
+        parts = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
+        raise ValueError(f"--home {text!r}: expected LAT,LON,ALT (deg, deg, m)")
+    return parts[0], parts[1], parts[2]
+
+
 def read_signing_key(path: str | Path) -> bytes:
     """A 32-byte MAVLink 2 signing key from a file holding 64 hex digits or 32 raw bytes."""
     raw = Path(path).read_bytes()

@@ -22,6 +22,7 @@ from firmware_sim.vehicle.config import (
     DEFAULT_HOME,
     LOGIC_EVERY_CHOICES,
     default_scenario,
+    parse_home,
     parse_hostport,
     parse_speed,
 )
@@ -167,15 +168,7 @@ def config_from_args(args: Any) -> SwarmConfig:
     else:
         scenarios = [default_scenario()]
     seeds = parse_seeds(args.seeds) if args.seeds else None
-    home = DEFAULT_HOME
-    if args.home:
-        try:
-            parts = [float(v) for v in str(args.home).split(",")]
-        except ValueError:
-            parts = []
-        if len(parts) != 3 or not all(math.isfinite(v) for v in parts):
-            raise ValueError(f"--home {args.home!r}: expected LAT,LON,ALT (deg, deg, m)")
-        home = (parts[0], parts[1], parts[2])
+    home = parse_home(args.home) if args.home else DEFAULT_HOME
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f"--duration {args.duration}: expected a finite time > 0 [s]")
     if args.stats:  # appended to as the swarm flies: refused now rather than then
