@@ -11,6 +11,7 @@ import argparse
 import asyncio
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -159,11 +160,13 @@ def test_ports_another_process_holds_exit_2_naming_vehicle_and_port(capsys):
         held.bind(("127.0.0.1", 18570 + first + 1))  # vehicle 2's GCS port
     except OSError:
         pytest.skip("the port is in use here already")
+    before = signal.getsignal(signal.SIGTERM)
     try:
         argv = ["--count", "3", "--first-instance", str(first), "--no-api", "--duration", "1"]
         assert run_swarm(_args(*argv)) == 2
     finally:
         held.close()
+    assert signal.getsignal(signal.SIGTERM) is before  # the caller's handlers come back
     err = capsys.readouterr().err
     assert f"vehicle {first + 2} (instance {first + 1})" in err and str(18570 + first + 1) in err
 
@@ -229,7 +232,8 @@ def test_mavsdk_flies_vehicle_37_of_50_offboard_while_its_neighbours_hover():
     held[36].close()
     gcs_port = free_port()
     swarm = _start_swarm(
-        "--count", "50", "--speed", "1", "--low-rate", "--first-instance", "100",
+        "--count", "50", "--speed", "1", "--low-rate", "--logic-hz", "20",
+        "--first-instance", "100",
         "--gcs-udp", f"127.0.0.1:{gcs_port}", "--api-udp-base", f"127.0.0.1:{base}",
     )  # fmt: skip
     try:
@@ -340,7 +344,9 @@ def test_the_stats_file_has_the_start_each_second_and_the_summary(tmp_path):
     stats = tmp_path / "stats.jsonl"
     argv = ["--count", "2", "--no-api", "--first-instance", "242", "--duration", "1.5"]
     argv += ["--gcs-udp", f"127.0.0.1:{free_port()}", "--stats", str(stats)]
-    assert run_swarm(_args(*argv)) == 0
+    # in a process of its own: the loop cuts its thread's timer slack, which threads inherit
+    cmd = [sys.executable, "-m", "ground_station.cli", "swarm", *argv]
+    assert subprocess.run(cmd, cwd=ROOT, capture_output=True, timeout=120).returncode == 0
     recs = [json.loads(line) for line in stats.read_text().splitlines()]
     kinds = [r["kind"] for r in recs]
     assert kinds[0] == "start" and kinds[-1] == "summary" and "window" in kinds

@@ -222,8 +222,17 @@ def run_swarm(args: Any) -> int:
     def stop(_sig: int, _frm: Any) -> None:
         swarm.stop_event.set()
 
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    # restored on return: a caller in process (a test, a notebook) keeps its own handlers
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _fly(swarm, cfg)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _fly(swarm: Swarm, cfg: SwarmConfig) -> int:
+    """Open the links, print the start table, fly until stopped, print the summary."""
     try:
         lines = swarm.open()
     except OSError as e:
