@@ -65,9 +65,10 @@ def read_stats(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def receive(sock: socket.socket, seconds: float, start: dict[str, Any] | None, stats: Path):
-    """Count every frame until ``seconds`` pass; ATTITUDE latencies once the swarm's start
-    record is known. Returns (messages, sysids heard, latencies [us])."""
+def receive(sock: socket.socket, seconds: float, start: dict[str, Any]):
+    """Count every frame until ``seconds`` pass, and each ATTITUDE's latency from the deadline
+    of its logic tick (``start``: the swarm's start record, with ``dt`` and ``n`` added).
+    Returns (messages, sysids heard, latencies [us])."""
     n_msgs = 0
     heard: set[int] = set()
     lat: list[float] = []
@@ -80,23 +81,20 @@ def receive(sock: socket.socket, seconds: float, start: dict[str, Any] | None, s
         except TimeoutError:
             continue
         now = time.time()
-        if start is None:
-            recs = [r for r in read_stats(stats) if r["kind"] == "start"]
-            start = recs[0] if recs else None
         i = 0
         while i + 12 <= len(data) and data[i] == 0xFD:
             plen, iflags, sysid = data[i + 1], data[i + 2], data[i + 5]
             msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
             n_msgs += 1
             heard.add(sysid)
-            if msgid == MAVLINK_MSG_ID_ATTITUDE and start is not None and plen >= 4:
+            if msgid == MAVLINK_MSG_ID_ATTITUDE and plen >= 4:
                 (t_ms,) = unpack_ms(data, i + 10)
                 k = round(t_ms * 1e-3 / start["dt"])
                 m = (k - start["k0"]) / start["n"] - 1
                 if m >= 0:
                     lat.append((now - (start["t0_unix"] + m * start["period_s"])) * 1e6)
             i += 12 + plen + (13 if iflags & 1 else 0)
-    return n_msgs, heard, lat, start
+    return n_msgs, heard, lat
 
 
 def run_once(count: int, args: argparse.Namespace) -> dict[str, Any]:
@@ -129,9 +127,9 @@ def run_once(count: int, args: argparse.Namespace) -> dict[str, Any]:
             if start is None:
                 raise RuntimeError(f"the swarm did not start: {proc.stderr.read().decode()}")
             start = {**start, "dt": 0.001, "n": 1000 // args.logic_hz}
-            receive(sock, 2.0, start, stats)  # settle: the first seconds' backlog
+            receive(sock, 2.0, start)  # settle: the first seconds' backlog
             t0 = time.time()
-            n_msgs, heard, lat, _ = receive(sock, args.duration, start, stats)
+            n_msgs, heard, lat = receive(sock, args.duration, start)
             wall = time.time() - t0
         finally:
             proc.send_signal(signal.SIGTERM)

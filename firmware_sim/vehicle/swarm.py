@@ -156,7 +156,8 @@ class Swarm:
         for j, m in enumerate(cfg.members):
             by_scenario.setdefault(id(m.scenario), []).append(j)
         self.groups: list[_Group] = []
-        self.vehicles: list[SimVehicle] = []
+        #: in the members' order (vehicle j of the swarm), whatever batch each flies in
+        self.vehicles: list[SimVehicle] = [None] * len(cfg.members)  # type: ignore[list-item]
         for members in by_scenario.values():
             sc = cfg.members[members[0]].scenario
             batch = Simulation(
@@ -173,11 +174,8 @@ class Swarm:
                 # one loop serves them all: one lock, one stop, one set of loop figures
                 veh.lock, veh.stop_event, veh.stats = self.lock, self.stop_event, self.stats
                 group.vehicles.append(veh)
+                self.vehicles[j] = veh
             self.groups.append(group)
-        order = {m.instance: i for i, m in enumerate(cfg.members)}
-        self.vehicles = sorted(
-            (v for g in self.groups for v in g.vehicles), key=lambda v: order[v.cfg.sysid - 1]
-        )
         self.k_end = None if cfg.max_sim_s is None else round(cfg.max_sim_s / self.dt)
         self._stats_failed = False
         self._closed = False
@@ -214,7 +212,7 @@ class Swarm:
                 ) from e
             veh.attach_node(node)
             # vehicle j's streams run j logic ticks ahead: a 5 Hz stream of 100 vehicles is
-            # then sent by 5 of them at each 100 Hz logic tick rather than by all 100 at one
+            # then sent by 10 of them at each 50 Hz logic tick rather than by all 100 at one
             node.streams.phase = len(lines) * self.n
             if self.cfg.low_rate:
                 self._lower_rates(veh)
