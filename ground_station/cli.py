@@ -67,6 +67,13 @@ COMMANDS: tuple[Command, ...] = (
         ("quadftc scenario check scenarios/paper/s3_actuator_sensor.toml",),
     ),
     Command(
+        "compile",
+        "compile every built-in kernel into the cache now (CI, images), not on a first run",
+        Lazy("ground_station.lab.kernels", "configure_compile_parser"),
+        Lazy("ground_station.lab.kernels", "cmd_compile"),
+        ("quadftc compile",),
+    ),
+    Command(
         "run",
         "fly a scenario in batch mode and print its RMSE row beside the paper's Table 3",
         Lazy("ground_station.batch", "configure_run_parser"),

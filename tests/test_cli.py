@@ -22,7 +22,8 @@ from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
 from firmware_sim.config.seeds import parse_seeds
 from firmware_sim.jit_cache import is_cached
-from firmware_sim.sim.kernel import run_chunk
+from firmware_sim.registry import BUILTIN_CONTROLLERS, BUILTIN_OBSERVERS
+from firmware_sim.sim.kernel import run_chunk, run_chunk_parallel
 from firmware_sim.vehicle.config import parse_speed
 from ground_station import gcs
 from ground_station.batch import check_out_folder, print_summary
@@ -163,6 +164,18 @@ def test_run_prints_the_paper_row_fe_units_and_where_it_wrote(tmp_path, capsys):
     assert f"wrote run.npz, summary.json and the figures to {out}/" in text
     assert "Table 3 " not in text  # not one of the paper's scenarios
     assert json.loads((out / "summary.json").read_text())["paper_scenario"] is None
+
+
+def test_compile_lists_every_builtin_kernel_and_leaves_them_in_the_cache(capsys):
+    # in process: the kernels this worker has flown already are not compiled again
+    assert main(["compile"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("the built-in kernels, compiled into (or loaded from) ")
+    names = [ln.split()[1] for ln in out[1:-1] if ln.split()[0] in ("controller", "observer")]
+    assert names == [*BUILTIN_CONTROLLERS, *(o for o in BUILTIN_OBSERVERS if o != "nuio")]
+    assert any("vehicles on both cores" in ln for ln in out)
+    assert re.fullmatch(r"done in [\d.]+ s; every command loads them from there", out[-1])
+    assert is_cached(run_chunk) is True and is_cached(run_chunk_parallel) is True
 
 
 class _Link:

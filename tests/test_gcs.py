@@ -339,12 +339,15 @@ def test_zenoh_vehicle_flag_cli_and_client_over_zenoh(capsys: pytest.CaptureFixt
 
 @pytest.mark.slow
 def test_demo_short_run_writes_a_report(tmp_path: Path) -> None:
-    """The demo at its default speed (three times real time), cut to 12 s of the helix. At ten
-    times real time a ground station held up for 0.1 s on a loaded machine sends the helix's
-    setpoint a simulated second late, and the tracking figure measured the machine's load."""
+    """The demo cut to 12 s of the helix, at real time. Faster, the tracking figure measured the
+    machine's load: at three times real time (the demo's default) a vehicle sharing 2 cores with
+    the suite's other workers ran at 1.6 times, late by up to 2 s, and a ground station held up
+    for a third of a second lost offboard control (COM_OF_LOSS_T is 1 s of simulated time)."""
     p = argparse.ArgumentParser()
     configure_demo_parser(p)
-    args = p.parse_args(["--duration", "12", "--out", str(tmp_path), "--no-display"])
+    args = p.parse_args(
+        ["--duration", "12", "--speed", "1", "--out", str(tmp_path), "--no-display"]
+    )
     assert run_demo(args) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["faults_injected"] == 9  # the 4 noise segments and the 5 of the t = 10 s phase

@@ -1,17 +1,23 @@
 """The first run after an install or an upgrade compiles the stepper's numba kernels (a minute
-or more on a loaded 2-core machine): the commands say so, and time it apart from the flight."""
+or more on a loaded 2-core machine): the commands say so, and time it apart from the flight;
+``quadftc compile`` compiles every built-in one into the cache ahead of time."""
 
 from __future__ import annotations
 
+import argparse
+import os
 import sys
 import time
+from collections.abc import Callable
 
-from firmware_sim.config.scenario import Scenario
+from firmware_sim.config.scenario import Scenario, load_scenario, paper_scenario_path
+from firmware_sim.fcs.reference.shaper import SetpointShaper
 from firmware_sim.jit_cache import is_cached
+from firmware_sim.registry import BUILTIN_CONTROLLERS, BUILTIN_OBSERVERS
 from firmware_sim.sim.kernel import run_chunk, run_chunk_parallel
 from firmware_sim.sim.simulation import PARALLEL_MIN_N, Simulation
 
-__all__ = ["COMPILING", "compile_if_needed", "first_tick"]
+__all__ = ["COMPILING", "compile_all", "compile_if_needed", "first_tick"]
 
 COMPILING = (
     "compiling the simulation kernels (first run after an install or an upgrade; "
@@ -59,3 +65,62 @@ def first_tick(sim: Simulation) -> float:
     if compiling:
         print(f"compiled the kernels in {startup_s:.0f} s", file=sys.stderr, flush=True)
     return startup_s
+
+
+def compile_all(progress: Callable[[str], None] | None = None) -> list[tuple[str, float]]:
+    """Compile (or load from numba's cache) every kernel the built-ins fly: one tick of the
+    paper's scenario 3 with each built-in controller (observer ``nuio``) and each built-in
+    observer (controller ``absmc``) on the serial kernel, ``PARALLEL_MIN_N`` vehicles on the
+    multi-core one, and a step of the vehicle's setpoint shaper. Returns ``(what, seconds)``
+    per item, in that order; ``progress`` gets one line per item as it ends."""
+    sc = load_scenario(paper_scenario_path(3))
+    items: list[tuple[str, Callable[[], object]]] = []
+    for name in BUILTIN_CONTROLLERS:
+        items.append((f"controller {name} (observer nuio)", _one_tick(sc, name, "nuio")))
+    for name in BUILTIN_OBSERVERS:
+        if name != "nuio":
+            items.append((f"observer {name} (controller absmc)", _one_tick(sc, "absmc", name)))
+    items.append((f"{PARALLEL_MIN_N} vehicles on both cores", _one_tick(sc, "absmc", "nuio", True)))
+    items.append(("the vehicle's setpoint shaper", lambda: SetpointShaper(sc.dt_s).step()))
+    out = []
+    for what, fly in items:
+        t0 = time.perf_counter()
+        fly()
+        took = time.perf_counter() - t0
+        out.append((what, took))
+        if progress is not None:
+            progress(f"  {what:<44} {took:6.1f} s")
+    return out
+
+
+def _one_tick(
+    sc: Scenario, controller: str, observer: str, parallel: bool = False
+) -> Callable[[], None]:
+    def fly() -> None:
+        n = PARALLEL_MIN_N if parallel else 1
+        sim = Simulation(
+            sc,
+            list(range(n)),
+            controller=controller,
+            observer=observer,
+            log_capacity=4,
+            unbounded=True,
+            parallel=parallel,
+        )
+        sim.advance(1)
+
+    return fly
+
+
+def configure_compile_parser(p: argparse.ArgumentParser) -> None:
+    """``quadftc compile`` takes no option."""
+
+
+def cmd_compile(args: argparse.Namespace) -> int:
+    """``quadftc compile``: compile every built-in kernel into the cache, one line each."""
+    where = os.environ.get("NUMBA_CACHE_DIR") or "numba's default cache folder"
+    print(f"the built-in kernels, compiled into (or loaded from) {where}:")
+    t0 = time.perf_counter()
+    compile_all(lambda line: print(line, flush=True))
+    print(f"done in {time.perf_counter() - t0:.1f} s; every command loads them from there")
+    return 0
