@@ -14,6 +14,8 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
+from fastcrc.crc16 import mcrf4xx
+
 from link.dialect import MESSAGE_CLASSES, dialect
 from link.tlog import MAGIC_V1
 
@@ -197,9 +199,10 @@ class Codec:
         if kept is not None and kept[5] == p.srcSystem and kept[6] == p.srcComponent:
             buf = bytearray(kept)
             buf[4] = p.seq
-            crc = _generated.x25crc(bytes(buf[1:-2]))
-            crc.accumulate(_CRC_EXTRA_BYTE[msg.crc_extra])
-            buf[-2:] = _CRC.pack(crc.crc)
+            # MAVLink's X.25 checksum (CRC-16/MCRF4XX) over the frame after its magic byte,
+            # then the message's CRC_EXTRA: one C call, pymavlink's own checksum
+            crc = mcrf4xx(buf[1:-2])
+            buf[-2:] = _CRC.pack(mcrf4xx(_CRC_EXTRA_BYTE[msg.crc_extra], crc))
         else:
             try:
                 buf = msg.pack(p)

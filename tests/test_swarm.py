@@ -28,11 +28,13 @@ from firmware_sim.sim.batch_member import BatchMember, SharedInBatch
 from firmware_sim.sim.simulation import Simulation
 from firmware_sim.vehicle.config import default_scenario
 from firmware_sim.vehicle.mavlink.links import StreamIntervals
+from firmware_sim.vehicle.mavlink.state_frames import state_frames
 from firmware_sim.vehicle.mavlink.streams import Streams
 from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
 from firmware_sim.vehicle.swarm_app import config_from_args, configure_swarm_parser, run_swarm
 from ground_station import gcs
 from ground_station.client import Vehicle
+from link import frames
 from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
 from link.udp import free_port
 
@@ -68,6 +70,38 @@ def test_a_batch_member_is_its_vehicles_rows_and_faults_go_to_it_alone():
     assert member.clear_faults("fa2") == 1 and batch.active_faults(1) == []
     with pytest.raises(SharedInBatch, match="shared by every vehicle"):
         member.obs_params = batch.obs_params.copy()
+
+
+def test_a_batch_converts_its_state_once_a_tick_and_each_member_reads_its_row():
+    """The telemetry's frame conversions, done for a whole batch at once, give every vehicle
+    the numbers the conversions of :mod:`link.frames` give for its state alone."""
+    sc = load_scenario(paper_scenario_path(3))
+    batch = Simulation(sc, seeds=[1, 2, 3, 4], log_every=0, unbounded=True)
+    batch.advance(300, np.zeros((4, 300, 18)))
+    batch.ctrl_out[2, 1] = np.nan  # a desired attitude that is not finite: the identity
+    members = [BatchMember(batch, i) for i in range(4)]
+    converted, row = state_frames(members[3])
+    assert row == 3 and state_frames(members[0])[0] is converted and converted.k == 300
+    for i, member in enumerate(members):
+        x, c = batch.x[i], batch.ctrl_out[i]
+        roll, pitch, yaw = frames.att_paper_to_frd(x[0], x[2], x[4])
+        body = frames.euler_rates_to_body_rates(
+            roll, pitch, *frames.rates_paper_to_frd(x[1], x[3], x[5])
+        )
+        assert state_frames(member)[0].attitude[i] == (roll, pitch, yaw, *body)
+        assert converted.quaternion[i] == frames.quaternion_frd(roll, pitch, yaw)
+        assert converted.ned[i] == (
+            *frames.pos_paper_to_ned(x[6], x[8], x[10]),
+            *frames.vel_paper_to_ned(x[7], x[9], x[11]),
+        )
+        target = frames.quaternion_frd(*frames.att_paper_to_frd(c[0], c[1], c[2]))
+        assert converted.target_quaternion[i] == (target if i != 2 else (1.0, 0.0, 0.0, 0.0))
+    before = converted.ned[1]
+    batch.advance(20, np.zeros((4, 20, 18)))
+    assert state_frames(members[1])[0].k == 320 and converted.ned[1] != before
+    # a lone simulation is its own batch of one
+    alone = Simulation(sc, log_every=0, unbounded=True)
+    assert state_frames(alone)[1] == 0 and len(state_frames(alone)[0].attitude) == 1
 
 
 def test_a_logic_tick_sends_each_stream_due_in_its_ticks_once():

@@ -135,7 +135,7 @@ def vfr_hud(s: Any) -> Any:
     veh = s.veh
     _n, _e, d, vn, ve, vd = s.ned()
     alt = s.node.home[2] - d
-    yaw = frames.att_paper_to_frd(0.0, 0.0, veh.sim.x[0, 4])[2]
+    yaw = s.attitude_frd()[2]
     heading = round(math.degrees(yaw)) % 360
     u1 = veh.last_row[LOG_SLICES["u"]][0]
     af = veh.scenario.airframe
@@ -218,13 +218,7 @@ def attitude_target(s: Any) -> Any:
     """ATTITUDE_TARGET: the controller's desired roll, pitch (eq. 5) and yaw as a quaternion,
     no rate targets, and the commanded collective thrust over the maximum."""
     veh = s.veh
-    c = veh.sim.ctrl_out[0]
-    roll, pitch, yaw = frames.att_paper_to_frd(c[0], c[1], c[2])
-    q = (
-        frames.quaternion_frd(roll, pitch, yaw)
-        if all(map(math.isfinite, (roll, pitch, yaw)))
-        else (1.0, 0.0, 0.0, 0.0)
-    )
+    q = s.target_quaternion_frd()
     u1 = veh.last_row[LOG_SLICES["u_cmd"]][0]
     af = veh.scenario.airframe
     thr = u1 / (max_thrust_accel(af) * af.m / 0.9) if math.isfinite(u1) and veh.armed else 0.0
@@ -245,12 +239,12 @@ def hil_state_quaternion(s: Any) -> Any:
     """HIL_STATE_QUATERNION: the true state (the plant's, not the measurement), as PX4 SITL
     streams its simulator's ground truth: attitude, body rates, position, velocity [cm/s]; the
     specific force of hover (no accelerometer model) [mG]."""
-    roll, pitch, yaw, p, q, r = s.attitude_frd()
+    _roll, _pitch, _yaw, p, q, r = s.attitude_frd()
     n, e, d, vn, ve, vd = s.ned()
     lat, lon, alt = frames.ned_to_global(n, e, d, *s.node.home)
     gs = round(math.hypot(vn, ve) * 100.0)
     return mav.MAVLink_hil_state_quaternion_message(
-        s.us, list(frames.quaternion_frd(roll, pitch, yaw)), p, q, r,
+        s.us, list(s.quaternion_frd()), p, q, r,
         round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0),
         round(vn * 100.0), round(ve * 100.0), round(vd * 100.0), gs, gs, 0, 0, -1000,
     )  # fmt: skip

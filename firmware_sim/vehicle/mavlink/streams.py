@@ -20,6 +20,7 @@ from firmware_sim.sim.kernel import LOG_SLICES
 from firmware_sim.vehicle.mavlink import flight_messages
 from firmware_sim.vehicle.mavlink.faults import CHANNELS, FAIL_UNIT_CHANNELS, KIND_CODE
 from firmware_sim.vehicle.mavlink.links import Link, Node
+from firmware_sim.vehicle.mavlink.state_frames import state_frames
 from firmware_sim.vehicle.modes import MODE_MISSION
 from firmware_sim.vehicle.params import STREAMS
 from link import frames
@@ -347,30 +348,35 @@ class Streams:
             rejected, 0, 0, 0, 0, 0, 0,
         )  # fmt: skip
 
-    def attitude_frd(self) -> tuple[float, float, float, float, float, float]:
+    def attitude_frd(self) -> tuple[float, ...]:
         """(roll, pitch, yaw, p, q, r) of the state: FRD attitude [rad], body rates [rad/s]."""
-        x = self.veh.sim.x[0]
-        roll, pitch, yaw = frames.att_paper_to_frd(x[0], x[2], x[4])
-        rd, pd, yd = frames.rates_paper_to_frd(x[1], x[3], x[5])
-        p, q, r = frames.euler_rates_to_body_rates(roll, pitch, rd, pd, yd)
-        return roll, pitch, yaw, p, q, r
+        converted, row = state_frames(self.veh.sim)
+        return converted.attitude[row]
+
+    def quaternion_frd(self) -> tuple[float, ...]:
+        """(w, x, y, z) of the FRD attitude in NED."""
+        converted, row = state_frames(self.veh.sim)
+        return converted.quaternion[row]
+
+    def target_quaternion_frd(self) -> tuple[float, ...]:
+        """(w, x, y, z) of the controller's desired attitude ((1, 0, 0, 0) if not finite)."""
+        converted, row = state_frames(self.veh.sim)
+        return converted.target_quaternion[row]
 
     def _attitude(self) -> Any:
         return mav.MAVLink_attitude_message(self.ms, *self.attitude_frd())
 
     def _attitude_quaternion(self) -> Any:
-        roll, pitch, yaw, p, q, r = self.attitude_frd()
-        qw, qx, qy, qz = frames.quaternion_frd(roll, pitch, yaw)
+        _roll, _pitch, _yaw, p, q, r = self.attitude_frd()
+        qw, qx, qy, qz = self.quaternion_frd()
         return mav.MAVLink_attitude_quaternion_message(
             self.ms, qw, qx, qy, qz, p, q, r, [0.0, 0.0, 0.0, 0.0]
         )
 
-    def ned(self) -> tuple[float, float, float, float, float, float]:
+    def ned(self) -> tuple[float, ...]:
         """(n, e, d, vn, ve, vd) of the state [m, m/s]."""
-        x = self.veh.sim.x[0]
-        n, e, d = frames.pos_paper_to_ned(x[6], x[8], x[10])
-        vn, ve, vd = frames.vel_paper_to_ned(x[7], x[9], x[11])
-        return n, e, d, vn, ve, vd
+        converted, row = state_frames(self.veh.sim)
+        return converted.ned[row]
 
     def _local_position_ned(self) -> Any:
         return mav.MAVLink_local_position_ned_message(self.ms, *self.ned())
@@ -379,7 +385,7 @@ class Streams:
         home = self.node.home
         n, e, d, vn, ve, vd = self.ned()
         lat, lon, alt = frames.ned_to_global(n, e, d, *home)
-        yaw = frames.att_paper_to_frd(0.0, 0.0, self.veh.sim.x[0, 4])[2]
+        yaw = self.attitude_frd()[2]
         hdg = round(math.degrees(yaw) * 100.0) % 36000
         return mav.MAVLink_global_position_int_message(
             self.ms,
