@@ -36,7 +36,6 @@ import os
 import random
 import re
 import resource
-import signal
 import socket
 import struct
 import subprocess
@@ -51,6 +50,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from link.processes import stop_process  # noqa: E402
 
 MIX_DEFAULT = "junk=40,badcrc=20,v1=10,other=20,foreign_cmd=10"
 
@@ -228,16 +229,9 @@ def start_vehicle(
     return proc, bound[0], lines
 
 
-def stop_vehicle(proc: subprocess.Popen[str], timeout: float = 15.0) -> int:
+def stop_vehicle(proc: subprocess.Popen[str], timeout: float = 15.0) -> int | None:
     """SIGTERM, then SIGKILL after ``timeout`` s; returns the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-    return int(proc.returncode)
+    return stop_process(proc, timeout)
 
 
 def read_events(log_dir: str | Path) -> list[dict[str, Any]]:

@@ -53,6 +53,7 @@ from pymavlink import mavutil  # noqa: E402  (sets MAVLINK20 before mavutil)
 
 from firmware_sim.vehicle.statelog import read_state_log  # noqa: E402
 from link import dialect  # noqa: E402
+from link.processes import stop_process  # noqa: E402
 
 
 def _free_port() -> int:
@@ -89,8 +90,7 @@ def _watch(api_port: int, window_s: float, rrd: Path | None) -> float:
         time.sleep(window_s)
         c1, t1 = _cpu_s(p.pid), time.perf_counter()
     finally:
-        p.terminate()
-        p.wait(15)
+        stop_process(p, 15.0)
     return 100.0 * (c1 - c0) / (t1 - t0)
 
 

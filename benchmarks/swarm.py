@@ -28,7 +28,6 @@ import argparse
 import json
 import os
 import platform
-import signal
 import socket
 import struct
 import subprocess
@@ -44,6 +43,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from link.dialect import MAVLINK_MSG_ID_ATTITUDE  # noqa: E402
+from link.processes import stop_process  # noqa: E402
 
 #: a free block of PX4 instances, away from PX4's own 0.. (ports 18570+i, 14580+i)
 FIRST_INSTANCE = 0
@@ -132,12 +132,7 @@ def run_once(count: int, args: argparse.Namespace) -> dict[str, Any]:
             n_msgs, heard, lat = receive(sock, args.duration, start)
             wall = time.time() - t0
         finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+            stop_process(proc, 30.0)
             sock.close()
         recs = read_stats(stats)
     summary = next((r for r in recs if r["kind"] == "summary"), None)

@@ -34,7 +34,6 @@ import json
 import math
 import os
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -63,6 +62,7 @@ from ground_station.gcs.flight_file import reference_setpoint_fn
 from ground_station.lab.kernels import compile_if_needed
 from ground_station.lab.pyplot_agg import pyplot
 from ground_station.lab.tables import PAPER_TABLE3
+from link.processes import stop_process
 from link.udp import free_port
 
 __all__ = ["configure_demo_parser", "run_demo", "strip_faults", "table3_from_state"]
@@ -71,6 +71,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SPEED = 3.0
 #: a fault request is sent this long (simulation time) before its onset
 FAULT_LEAD_S = 1.0
+#: how long a vehicle is given to exit on SIGTERM before it is killed [s]
+VEHICLE_STOP_GRACE_S = 15.0
 
 
 def strip_faults(text: str) -> str:
@@ -208,13 +210,7 @@ def configure_demo_parser(p: argparse.ArgumentParser) -> None:
 def stop_vehicle(proc: subprocess.Popen) -> None:
     """Stop a vehicle subprocess: SIGTERM (it flushes its logs and exits within a second), then
     SIGKILL if it has not exited after 15 s. Bounded: never waits more than 20 s."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    stop_process(proc, VEHICLE_STOP_GRACE_S)
 
 
 def run_demo(args: argparse.Namespace) -> int:

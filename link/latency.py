@@ -14,6 +14,7 @@ import threading
 import time
 from typing import Any, Literal
 
+from link.processes import stop_process
 from link.router import start_router_process
 from link.udp import UdpTransport, free_port
 from link.zenoh_link import ZenohTransport
@@ -39,8 +40,7 @@ def _pair(kind: str) -> tuple[Any, Any, subprocess.Popen[str] | None]:
             veh = ZenohTransport("vehicle", "bench", connect=[ep], mode="client")
             gcs = ZenohTransport("gcs", "bench", connect=[ep], mode="client")
         except BaseException:
-            router.terminate()
-            router.wait(5)
+            stop_process(router, 5.0)
             raise
         return veh, gcs, router
     raise ValueError(f"kind must be udp, zenoh-p2p or zenoh-router, not {kind!r}")
@@ -137,12 +137,7 @@ def measure_latency(
         veh.close()
         gcs.close()
         if router is not None:
-            router.terminate()
-            try:
-                router.wait(5)
-            except subprocess.TimeoutExpired:
-                router.kill()
-                router.wait(5)
+            stop_process(router, 5.0)
     vals = sorted(v for k, v in lat.items() if k < n)
     out: dict[str, Any] = {"kind": kind, "n": n, "size": size, "rate_hz": rate_hz}
     out["lost"] = n - len(vals)

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 from ground_station.gcs.fleet import UdpFleet
+from link.processes import stop_process  # noqa: F401 (the tests stop their processes with it)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,18 +25,6 @@ def start_vehicle(*args: str, speed: str, log: Path | None = None) -> subprocess
     return subprocess.Popen(
         cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
-
-
-def stop_process(p: subprocess.Popen) -> int | None:
-    """SIGTERM, then SIGKILL after 10 s; the exit code."""
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
-    return p.returncode
 
 
 def heartbeats(port: int, seconds: float) -> dict[str, object]:

@@ -31,6 +31,7 @@ from firmware_sim.model.wind import D0_NAMES
 from firmware_sim.sim.schema import field_columns
 from ground_station.data.rerun_defaults import WEB_PORT
 from link import frames
+from link.processes import stop_process
 
 TIMELINE = "sim_time"
 #: d0 channel added to each actuator channel's truth (fa1 -> d_phi, ..., fa4 -> d_z)
@@ -188,13 +189,8 @@ class RerunView:
         )
 
     def _stop_server(self) -> None:
-        if self._server is not None and self._server.poll() is None:
-            self._server.terminate()
-            try:
-                self._server.wait(10)
-            except subprocess.TimeoutExpired:
-                self._server.kill()
-                self._server.wait(5)
+        if self._server is not None:
+            stop_process(self._server, 10.0)
 
     # ---- a whole run at once --------------------------------------------------------------
     def _series(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
