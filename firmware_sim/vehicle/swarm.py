@@ -94,11 +94,7 @@ class SwarmConfig:
                 f"--api-udp-base {self.api_udp_base[1]}: the ports up to "
                 f"{self.api_udp_base[1] + len(self.members) - 1} pass 65535"
             )
-        if min(m.instance for m in self.members) < 0 or last > MAX_INSTANCE:
-            raise ValueError(
-                f"instances {self.members[0].instance}..{last}: expected 0..{MAX_INSTANCE} "
-                f"(PX4's system ids 1..{MAX_INSTANCE + 1}, one per vehicle)"
-            )
+        check_instances(min(m.instance for m in self.members), len(self.members), last)
 
     def vehicle_config(self, j: int) -> VehicleConfig:
         """The :class:`VehicleConfig` of member ``j``: its instance's ports, its scenario and
@@ -377,6 +373,19 @@ def resident_mb() -> float | None:
     return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
+def check_instances(first: int, count: int, last: int | None = None) -> None:
+    """Raise ValueError, naming ``--count`` and ``--first-instance``, unless the instances
+    ``first`` .. ``last`` (default ``first + count - 1``) of ``count`` vehicles are PX4 SITL's
+    (0 .. MAX_INSTANCE)."""
+    last = first + count - 1 if last is None else last
+    if first < 0 or last > MAX_INSTANCE:
+        raise ValueError(
+            f"--count {count} from instance {first} (--first-instance): instances {first} to "
+            f"{last}; expected at most {MAX_INSTANCE}, from 0 (PX4's system ids end at "
+            f"{MAX_INSTANCE + 1}, and the ports of instance i are 18570+i and 14580+i)"
+        )
+
+
 def members_for(
     scenarios: list[Scenario], count: int, seeds: list[int] | None, first_instance: int = 0
 ) -> tuple[SwarmMember, ...]:
@@ -385,13 +394,7 @@ def members_for(
     instance ``first_instance + i``."""
     if count < 1:
         raise ValueError(f"--count {count}: expected at least 1 vehicle")
-    last = first_instance + count - 1
-    if first_instance < 0 or last > MAX_INSTANCE:
-        raise ValueError(
-            f"--count {count} from instance {first_instance}: instances up to {last}; expected "
-            f"at most {MAX_INSTANCE} (PX4's system ids end at {MAX_INSTANCE + 1}, and the ports "
-            "of instance i are 18570+i and 14580+i)"
-        )
+    check_instances(first_instance, count)
     if seeds is not None and len(seeds) != count:
         raise ValueError(f"--seeds: {len(seeds)} seeds for --count {count}; expected one each")
     if not scenarios:
