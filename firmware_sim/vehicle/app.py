@@ -20,6 +20,7 @@ from firmware_sim.sim.kernel import LOG_WIDTH
 from firmware_sim.vehicle.config import (
     DEFAULT_HOME,
     VehicleConfig,
+    add_zenoh_flags,
     parse_home,
     parse_hostport,
     parse_speed,
@@ -88,32 +89,13 @@ def configure_parser(p: Any) -> None:
         f"({MAV_CMD_MISSION_START}), e.g. to inject faults due at t = 0 first",
     )
     p.add_argument("--duration", type=float, default=None, help="stop after this sim time [s]")
-    p.add_argument(
-        "--zenoh",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="also serve MAVLink over Zenoh, listening on ENDPOINT (e.g. tcp/127.0.0.1:7447); "
-        "repeatable",
-    )
-    p.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="also serve MAVLink over Zenoh, connecting to ENDPOINT (a peer or, with "
+    add_zenoh_flags(
+        p,
+        mode_default="peer",
+        listen_help="also serve MAVLink over Zenoh, listening on ENDPOINT (e.g. "
+        "tcp/127.0.0.1:7447); repeatable",
+        connect_help="also serve MAVLink over Zenoh, connecting to ENDPOINT (a peer or, with "
         "--zenoh-mode client, a router); repeatable",
-    )
-    p.add_argument(
-        "--zenoh-mode",
-        choices=("peer", "client"),
-        default="peer",
-        help="Zenoh session mode (default peer; client towards a router)",
-    )
-    p.add_argument(
-        "--zenoh-config",
-        metavar="FILE",
-        help="json5 Zenoh config loaded first (TLS, transport/auth/usrpwd, ...)",
     )
     p.add_argument(
         "--rt-priority",

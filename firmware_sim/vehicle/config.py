@@ -6,6 +6,7 @@ The flags themselves are in :mod:`firmware_sim.vehicle.app`; docs/vehicle.md, "S
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,8 @@ _INSTANCE_0 = instance_ports(0)
 #: 100, so that the logic's every-10-ticks and every-100-ticks duties (battery, fault
 #: announcements, geofence, link failsafes) fall on logic ticks (1 kHz .. 20 Hz)
 LOGIC_EVERY_CHOICES = (1, 2, 5, 10, 20, 50)
+#: a Zenoh session's modes (``--zenoh-mode``)
+ZENOH_MODES = ("peer", "client")
 
 
 def parse_speed(s: str | float) -> float:
@@ -43,6 +46,30 @@ def parse_hostport(s: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
     if not 0 <= p <= 65535:
         raise ValueError(f"port {p} out of range")
     return (host or default_host), p
+
+
+def add_zenoh_flags(
+    p: argparse.ArgumentParser, *, mode_default: str, listen_help: str, connect_help: str
+) -> None:
+    """The Zenoh flags of ``quadftc vehicle`` and ``quadftc swarm``: ``--zenoh ENDPOINT``
+    (listen), ``--zenoh-connect ENDPOINT`` (both repeatable), ``--zenoh-mode`` (peer or client,
+    default ``mode_default``) and ``--zenoh-config FILE``; each command says what listening and
+    connecting do for it."""
+    p.add_argument("--zenoh", action="append", default=[], metavar="ENDPOINT", help=listen_help)
+    p.add_argument(
+        "--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help=connect_help
+    )
+    p.add_argument(
+        "--zenoh-mode",
+        choices=ZENOH_MODES,
+        default=mode_default,
+        help=f"Zenoh session mode: peer, or client towards a router (default {mode_default})",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="json5 Zenoh config loaded first (TLS, transport/auth/usrpwd, ...)",
+    )
 
 
 def parse_home(text: str) -> tuple[float, float, float]:

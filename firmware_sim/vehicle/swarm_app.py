@@ -21,6 +21,7 @@ from firmware_sim.config.seeds import parse_seeds
 from firmware_sim.vehicle.config import (
     DEFAULT_HOME,
     LOGIC_EVERY_CHOICES,
+    add_zenoh_flags,
     default_scenario,
     parse_home,
     parse_hostport,
@@ -103,28 +104,13 @@ def configure_swarm_parser(p: Any) -> None:
         "(for large swarms; QFTC_SR_* parameters raise one again)",
     )
     p.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (deg, deg, m)")
-    p.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="also serve each vehicle over Zenoh, its own session connecting to ENDPOINT (a "
-        "router: quadftc router); repeatable",
-    )
-    p.add_argument(
-        "--zenoh-mode",
-        choices=("client", "peer"),
-        default="client",
-        help="the vehicles' Zenoh session mode (default client, towards a router)",
-    )
-    p.add_argument("--zenoh-config", metavar="FILE", help="json5 Zenoh config loaded first")
-    p.add_argument(
-        "--zenoh",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="refused: the vehicles cannot all listen on one endpoint; run quadftc router "
-        "there and use --zenoh-connect",
+    add_zenoh_flags(
+        p,
+        mode_default="client",
+        listen_help="refused: the vehicles cannot all listen on one endpoint; run quadftc "
+        "router there and use --zenoh-connect",
+        connect_help="also serve each vehicle over Zenoh, its own session connecting to "
+        "ENDPOINT (a router: quadftc router); repeatable",
     )
     p.add_argument(
         "--stats",
