@@ -33,6 +33,7 @@ fdot in those units per second.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -79,9 +80,7 @@ DEFAULT_DERIV_TAU = 0.02
 class NuioGains:
     """Everything a compiled loop needs for one observer design (shared by all vehicles).
 
-    K (22x86): packed [Md | Gd | Nd | Ld0 | Ld1 | H | Nd1]; KT (86x22): the same transposed
-    and C-contiguous, as the compiled steps read it (a column of K is a contiguous row of KT, so
-    the products run across the 22 rows at once, in SIMD, with each sum in the same order).
+    K (22x86): packed [Md | Gd | Nd | Ld0 | Ld1 | H | Nd1]; :attr:`KT` is derived from it.
     cfg (3): [a, a/dt, phi_corr]: the rate filter's coefficients and 1.0 when the Phi
     predictor-corrector (first-order hold of Phi) is on, 0.0 for a plain ZOH of Phi.
     P_nom (32): packed nominal airframe; A (12x12), B (12x4): its split (eq. 16).
@@ -89,7 +88,6 @@ class NuioGains:
     """
 
     K: np.ndarray
-    KT: np.ndarray
     cfg: np.ndarray
     P_nom: np.ndarray
     A: np.ndarray
@@ -97,6 +95,13 @@ class NuioGains:
     dt: float
     deriv_tau: float
     model_hash: str
+
+    @functools.cached_property
+    def KT(self) -> np.ndarray:
+        """K transposed (86x22) and C-contiguous, as the compiled steps read it: a column of K
+        is a contiguous row of KT, so the products run across the 22 rows at once, in SIMD,
+        with each sum in the same order. Computed once, from K."""
+        return np.ascontiguousarray(self.K.T)
 
 
 def discretise(
@@ -155,7 +160,6 @@ def discretise(
     A, B = linear_split(P_nom)
     return NuioGains(
         K=np.ascontiguousarray(K),
-        KT=np.ascontiguousarray(K.T),
         cfg=np.array([a, a / dt, 1.0 if phi_hold == "foh" else 0.0]),
         P_nom=P_nom,
         A=np.ascontiguousarray(A),
