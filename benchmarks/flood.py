@@ -51,7 +51,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from link.processes import stop_process  # noqa: E402
+from ground_station.demo import stop_vehicle  # noqa: E402
 
 MIX_DEFAULT = "junk=40,badcrc=20,v1=10,other=20,foreign_cmd=10"
 
@@ -227,11 +227,6 @@ def start_vehicle(
         proc.kill()
         raise RuntimeError("the vehicle did not start: " + "\n".join(lines[-20:]))
     return proc, bound[0], lines
-
-
-def stop_vehicle(proc: subprocess.Popen[str], timeout: float = 15.0) -> int | None:
-    """SIGTERM, then SIGKILL after ``timeout`` s; returns the exit code."""
-    return stop_process(proc, timeout)
 
 
 def read_events(log_dir: str | Path) -> list[dict[str, Any]]:

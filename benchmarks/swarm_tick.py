@@ -32,10 +32,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from startup import extract  # benchmarks/startup.py: run as a script, its folder is on sys.path
 
-from startup import extract  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 #: instances the measured swarms use (ports 18570 + i, 14580 + i): clear of the tests' ranges
 FIRST_INSTANCE = 150
@@ -122,7 +121,14 @@ def main(argv: list[str] | None = None) -> int:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}  # as quadftc swarm sets it
         trees = {"after (this tree)": (ROOT, env)}
         if args.before:
-            before = extract(args.before, Path(tmp) / "before")
+            try:
+                before = extract(args.before, Path(tmp) / "before")
+            except subprocess.CalledProcessError as e:
+                why = e.stderr.decode(errors="replace").strip()
+                p.error(
+                    f"--before {args.before}: git cannot archive it ({why}); expected a "
+                    "revision of this repository"
+                )
             # its kernels compile into a cache of its own, leaving the user's cache as it is
             before_env = {**env, "QUADFTC_CACHE_DIR": str(Path(tmp) / "cache")}
             trees = {f"before ({args.before})": (before, before_env), **trees}

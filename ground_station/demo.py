@@ -207,10 +207,11 @@ def configure_demo_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=60.0, help="vehicle start-up timeout [s]")
 
 
-def stop_vehicle(proc: subprocess.Popen) -> None:
+def stop_vehicle(proc: subprocess.Popen) -> int | None:
     """Stop a vehicle subprocess: SIGTERM (it flushes its logs and exits within a second), then
-    SIGKILL if it has not exited after 15 s. Bounded: never waits more than 20 s."""
-    stop_process(proc, VEHICLE_STOP_GRACE_S)
+    SIGKILL if it has not exited after 15 s; returns its exit code. Bounded: never waits more
+    than 20 s."""
+    return stop_process(proc, VEHICLE_STOP_GRACE_S)
 
 
 def run_demo(args: argparse.Namespace) -> int:

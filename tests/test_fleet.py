@@ -12,13 +12,14 @@ import time
 from pathlib import Path
 
 import pytest
-from vehicle_processes import heartbeats, start_vehicle, stop_process
+from vehicle_processes import heartbeats, start_vehicle
 
 from firmware_sim.vehicle.app import config_from_args, configure_parser
 from ground_station import gcs
 from ground_station.client import Vehicle
 from ground_station.gcs.fleet import HEARTBEAT_TIMEOUT_S
 from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
+from link.processes import stop_process
 from link.px4_ports import MAX_INSTANCE, instance_ports
 from link.udp import free_port
 

@@ -29,6 +29,7 @@ from ground_station.client import (
 )
 from ground_station.demo import configure_demo_parser, fault_requests, run_demo, strip_faults
 from link.codec import Codec
+from link.processes import stop_process
 from link.udp import UdpTransport, free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +42,7 @@ def start_vehicle(port: int, *extra: str, log: Path | None = None) -> subprocess
     return vehicle_processes.start_vehicle(*links, *extra, speed=SPEED, log=log)
 
 
-stop = vehicle_processes.stop_process
+stop = stop_process
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from vehicle_processes import stop_process
 
+from link.processes import stop_process
 from link.router import readonly_acl, start_router_process
 from link.udp import free_port
 from link.zenoh_link import ZenohOpenError, ZenohTransport, build_config, key_exprs

@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import vehicle_processes
 
 from ground_station.client import Vehicle
+from link.processes import stop_process
 from link.router import start_router_process
 from link.udp import free_port
 from link.zenoh_link import ZenohTransport
@@ -37,7 +37,7 @@ ALT_M = 1.5
 LEASE_MS = 2000
 
 
-_stop = vehicle_processes.stop_process
+_stop = stop_process
 
 
 def _call(out: list[BaseException | None], fn: Any, timeout: float) -> None:

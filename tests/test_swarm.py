@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from vehicle_processes import heartbeats, stop_process
+from vehicle_processes import heartbeats
 
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
 from firmware_sim.model.faults import FaultSegment
@@ -36,6 +36,7 @@ from ground_station import gcs
 from ground_station.client import Vehicle
 from link import frames
 from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
+from link.processes import stop_process
 from link.udp import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -464,3 +465,18 @@ def test_over_zenoh_each_vehicle_of_a_swarm_has_its_own_keys(capsys):
 def test_a_swarm_refuses_to_listen_on_one_zenoh_endpoint(capsys):
     assert run_swarm(_args("--count", "2", "--zenoh", "tcp/127.0.0.1:7447")) == 2
     assert "quadftc router --listen tcp/127.0.0.1:7447" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["--count", "0"], "--count, --ticks and --rounds: expected at least 1"),
+        (["--before", "no-such-revision"], "--before no-such-revision: git cannot archive it"),
+    ],
+)
+def test_the_tick_benchmark_refuses_bad_input_naming_it(argv, expected):
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "swarm_tick.py"
+    done = subprocess.run(
+        [sys.executable, str(bench), *argv], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 2 and expected in done.stderr, done.stderr

@@ -25,6 +25,7 @@ from ground_station import gcs
 from ground_station.client import GroundStationError, Vehicle
 from link.codec import Codec
 from link.dialect import dialect
+from link.processes import stop_process
 from link.px4_modes import custom_mode
 from link.router import readonly_acl, start_router_process
 from link.udp import UdpTransport, free_port
@@ -50,7 +51,7 @@ def start_vehicle(*extra: str, log: Path | None = None, speed: str = SPEED) -> s
     return vehicle_processes.start_vehicle(*links, *extra, speed=speed, log=log)
 
 
-stop = vehicle_processes.stop_process
+stop = stop_process
 
 
 @contextlib.contextmanager

@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 from ground_station.gcs.fleet import UdpFleet
-from link.processes import stop_process  # noqa: F401 (the tests stop their processes with it)
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -33,18 +33,14 @@ def compile_if_needed(sc: Scenario, n_vehicles: int = 1) -> float | None:
     heartbeat would otherwise wait for the compile (a minute or more on a loaded 2-core machine)
     past the demo's start-up timeout; ``quadftc reproduce`` and a local campaign
     (:func:`~ground_station.lab.campaign.runner.run_campaign`) before they fly."""
-    wanted = [(run_chunk, 1)]
-    if n_vehicles >= PARALLEL_MIN_N:
-        wanted.append((run_chunk_parallel, PARALLEL_MIN_N))
-    missing = [(k, n) for k, n in wanted if is_cached(k) is False and not k.signatures]
+    wanted = [run_chunk] + ([run_chunk_parallel] if n_vehicles >= PARALLEL_MIN_N else [])
+    missing = [k for k in wanted if is_cached(k) is False and not k.signatures]
     if not missing:
         return None
     print(COMPILING, file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    for kernel, n in missing:
-        parallel = kernel is run_chunk_parallel
-        sim = Simulation(sc, list(range(n)), log_capacity=4, unbounded=True, parallel=parallel)
-        sim.advance(1)
+    for kernel in missing:
+        _one_tick(sc, parallel=kernel is run_chunk_parallel)()
     took = time.perf_counter() - t0
     print(f"compiled the kernels in {took:.0f} s", file=sys.stderr, flush=True)
     return took
@@ -94,8 +90,14 @@ def compile_all(progress: Callable[[str], None] | None = None) -> list[tuple[str
 
 
 def _one_tick(
-    sc: Scenario, controller: str, observer: str, parallel: bool = False
+    sc: Scenario,
+    controller: str | None = None,
+    observer: str | None = None,
+    parallel: bool = False,
 ) -> Callable[[], None]:
+    """One tick of ``sc`` (its own controller and observer unless named), for one vehicle on
+    the serial kernel or ``PARALLEL_MIN_N`` on the multi-core one: what compiles them."""
+
     def fly() -> None:
         n = PARALLEL_MIN_N if parallel else 1
         sim = Simulation(
