@@ -99,9 +99,11 @@ def fleet():
 @pytest.mark.slow
 def test_watch_all_lists_every_vehicle_sending_to_the_port_and_marks_one_that_goes(fleet):
     port, procs = fleet
-    # the vehicles start (a kernel load from the cache) before the watch's window counts
-    with Vehicle.connect(f"udp://127.0.0.1:{port}", sysid=3, timeout=120) as v:
-        v.wait_ready(30)
+    # every vehicle starts (a kernel load from the cache, or a compile when it is cold) before
+    # the watch's window counts: one that is still starting would be missing from its tables
+    for sysid in procs:
+        with Vehicle.connect(f"udp://127.0.0.1:{port}", sysid=sysid, timeout=120) as v:
+            v.wait_ready(30)
     watch = subprocess.Popen(
         [sys.executable, "-m", "ground_station.cli", "gcs", "watch", "--all",
          "--url", f"udp://127.0.0.1:{port}", "--duration", str(3 + HEARTBEAT_TIMEOUT_S + 3)],
