@@ -31,9 +31,13 @@ demo: $(BASE)
 ## spent waiting on real-time vehicles and subprocesses (2026-12-25, quiet: 398-463 s against
 ## 479-504 s on two workers), and work stealing, so that no worker idles at the end beside a long
 ## test. Our sources are byte-compiled first: where Python runs with PYTHONDONTWRITEBYTECODE (as on
-## many CI runners) each of the suite's command-line and vehicle processes would compile them again
+## many CI runners) each of the suite's command-line and vehicle processes would compile them again.
+## The numba kernels too are compiled first, in two processes (33 s from an empty cache): left to
+## the suite, each of its three workers and the vehicles they start compiled the same kernels at
+## once (2026-12-25, pytest alone: 616 s from an empty cache, 525 s with the kernels cached)
 test: $(DEV)
 	$(BIN)/python -m compileall -q firmware_sim ground_station link
+	$(BIN)/quadftc compile --jobs 2
 	$(BIN)/python -m pytest -n 3 --dist worksteal
 
 lint: $(DEV)

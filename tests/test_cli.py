@@ -178,6 +178,21 @@ def test_compile_lists_every_builtin_kernel_and_leaves_them_in_the_cache(capsys)
     assert is_cached(run_chunk) is True and is_cached(run_chunk_parallel) is True
 
 
+def test_compile_shares_the_kernels_among_processes_and_refuses_a_bad_job_count(capsys):
+    assert main(["compile", "--jobs", "2"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    names = {ln.split()[1] for ln in out[1:-1] if ln.split()[0] in ("controller", "observer")}
+    assert names == {*BUILTIN_CONTROLLERS, *(o for o in BUILTIN_OBSERVERS if o != "nuio")}
+    assert len(out) == 2 + len(names) + 2  # and the multi-core kernel and the shaper, once each
+    for bad in ("0", "two"):
+        with pytest.raises(SystemExit) as e:
+            main(["compile", "--jobs", bad])
+        assert e.value.code == 2
+        assert f"--jobs: expected a whole number of processes >= 1, got '{bad}'" in (
+            capsys.readouterr().err
+        )
+
+
 class _Link:
     """The parts of a client Vehicle the display reads."""
 

@@ -5,10 +5,12 @@ or more on a loaded 2-core machine): the commands say so, and time it apart from
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from firmware_sim.config.scenario import Scenario, load_scenario, paper_scenario_path
 from firmware_sim.fcs.reference.shaper import SetpointShaper
@@ -63,30 +65,78 @@ def first_tick(sim: Simulation) -> float:
     return startup_s
 
 
-def compile_all(progress: Callable[[str], None] | None = None) -> list[tuple[str, float]]:
+def compile_all(
+    progress: Callable[[str], None] | None = None, jobs: int = 1
+) -> list[tuple[str, float]]:
     """Compile (or load from numba's cache) every kernel the built-ins fly: one tick of the
     paper's scenario 3 with each built-in controller (observer ``nuio``) and each built-in
     observer (controller ``absmc``) on the serial kernel, ``PARALLEL_MIN_N`` vehicles on the
     multi-core one, and a step of the vehicle's setpoint shaper. Returns ``(what, seconds)``
-    per item, in that order; ``progress`` gets one line per item as it ends."""
+    per item, in that order; ``progress`` gets one line per item as it ends.
+
+    ``jobs`` > 1: the items are shared among that many fresh processes (numba compiles in one
+    thread, holding the GIL), each writing what it compiles into the same cache; an item's time
+    is then its own process's."""
+    items = _items()
+    if jobs <= 1:
+        return [_fly_item(items, i, progress) for i in range(len(items))]
+    # the costliest items first, dealt round so that each process starts on a heavy one
+    order = sorted(range(len(items)), key=lambda i: -items[i][2])
+    shares = [order[j::jobs] for j in range(jobs) if order[j::jobs]]
+    out: dict[int, tuple[str, float]] = {}
+    spawn = multiprocessing.get_context("spawn")  # a clean interpreter: no LLVM state is forked
+    with ProcessPoolExecutor(max_workers=len(shares), mp_context=spawn) as pool:
+        for done in as_completed([pool.submit(_compile_share, share) for share in shares]):
+            for i, what, took in done.result():
+                out[i] = (what, took)
+                if progress is not None:
+                    progress(_line(what, took))
+    return [out[i] for i in range(len(items))]
+
+
+def _items() -> list[tuple[str, Callable[[], object], int]]:
+    """``(what, how to fly it, rank)`` of every item :func:`compile_all` compiles; the rank
+    orders the items by their compile time (measured: the ABSMC with the NUIO, which also pays
+    for the plant's functions, about 17 s on an idle 2-core machine; the PID 12 s; the multi-core
+    kernel 9 s; the KF 3 s; every other under 1 s)."""
     sc = load_scenario(paper_scenario_path(3))
-    items: list[tuple[str, Callable[[], object]]] = []
+    heavy = {"absmc": 5, "pid": 3, "kf": 2, "indi": 1}
+    items: list[tuple[str, Callable[[], object], int]] = []
     for name in BUILTIN_CONTROLLERS:
-        items.append((f"controller {name} (observer nuio)", _one_tick(sc, name, "nuio")))
+        what = f"controller {name} (observer nuio)"
+        items.append((what, _one_tick(sc, name, "nuio"), heavy.get(name, 0)))
     for name in BUILTIN_OBSERVERS:
         if name != "nuio":
-            items.append((f"observer {name} (controller absmc)", _one_tick(sc, "absmc", name)))
-    items.append((f"{PARALLEL_MIN_N} vehicles on both cores", _one_tick(sc, "absmc", "nuio", True)))
-    items.append(("the vehicle's setpoint shaper", lambda: SetpointShaper(sc.dt_s).step()))
-    out = []
-    for what, fly in items:
-        t0 = time.perf_counter()
-        fly()
-        took = time.perf_counter() - t0
-        out.append((what, took))
-        if progress is not None:
-            progress(f"  {what:<44} {took:6.1f} s")
-    return out
+            what = f"observer {name} (controller absmc)"
+            items.append((what, _one_tick(sc, "absmc", name), heavy.get(name, 0)))
+    what = f"{PARALLEL_MIN_N} vehicles on both cores"
+    items.append((what, _one_tick(sc, "absmc", "nuio", True), 4))
+    items.append(("the vehicle's setpoint shaper", lambda: SetpointShaper(sc.dt_s).step(), 0))
+    return items
+
+
+def _fly_item(
+    items: list[tuple[str, Callable[[], object], int]],
+    i: int,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[str, float]:
+    what, fly, _rank = items[i]
+    t0 = time.perf_counter()
+    fly()
+    took = time.perf_counter() - t0
+    if progress is not None:
+        progress(_line(what, took))
+    return what, took
+
+
+def _compile_share(share: list[int]) -> list[tuple[int, str, float]]:
+    """In a pool process: compile items ``share`` (indices into :func:`_items`)."""
+    items = _items()
+    return [(i, *_fly_item(items, i)) for i in share]
+
+
+def _line(what: str, took: float) -> str:
+    return f"  {what:<44} {took:6.1f} s"
 
 
 def _one_tick(
@@ -115,7 +165,25 @@ def _one_tick(
 
 
 def configure_compile_parser(p: argparse.ArgumentParser) -> None:
-    """``quadftc compile`` takes no option."""
+    """``quadftc compile [--jobs N]``."""
+    p.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=1,
+        metavar="N",
+        help="compile in N processes at once (default 1; 2 on a 2-core machine takes about "
+        "half the time)",
+    )
+
+
+def _jobs(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of processes >= 1, got {text!r}")
+    return n
 
 
 def cmd_compile(args: argparse.Namespace) -> int:
@@ -123,6 +191,6 @@ def cmd_compile(args: argparse.Namespace) -> int:
     where = os.environ.get("NUMBA_CACHE_DIR") or "numba's default cache folder"
     print(f"the built-in kernels, compiled into (or loaded from) {where}:")
     t0 = time.perf_counter()
-    compile_all(lambda line: print(line, flush=True))
+    compile_all(lambda line: print(line, flush=True), jobs=args.jobs)
     print(f"done in {time.perf_counter() - t0:.1f} s; every command loads them from there")
     return 0
