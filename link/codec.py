@@ -66,6 +66,70 @@ class _Parser(_generated.MAVLink):  # type: ignore[misc, name-defined]
         return True
 
 
+# ---- packed payloads ---------------------------------------------------------------------------
+_HEADER = struct.Struct("<BBBBBBBHB")
+_SIGN_TAIL = struct.Struct("<BQ")
+_IFLAG_SIGNED = 0x01
+
+
+class Payload:
+    """A message already packed: its class (a pymavlink message class of our dialect) and its
+    payload, the fields in wire order with MAVLink 2's trailing zero bytes cut off (at least one
+    byte kept). :meth:`Codec.encode` frames it, signed or not, into the same bytes as a pack of
+    the message itself; a sender that packs many vehicles' payloads at once (the swarm's
+    telemetry) so skips a message object per vehicle."""
+
+    __slots__ = ("cls", "payload")
+
+    def __init__(self, cls: Any, payload: bytes) -> None:
+        self.cls = cls
+        self.payload = payload
+
+    def get_msgId(self) -> int:
+        """The message id (pymavlink's name for it, which every sender reads)."""
+        return int(self.cls.id)
+
+    def get_type(self) -> str:
+        """The message name."""
+        return str(self.cls.msgname)
+
+    def __repr__(self) -> str:
+        return f"Payload({self.get_type()}, {len(self.payload)} bytes)"
+
+
+def trimmed(payload: bytes) -> bytes:
+    """A payload with MAVLink 2's trailing zero bytes cut off (at least one byte kept)."""
+    return payload.rstrip(b"\0") or payload[:1]
+
+
+#: message class -> (the position in its constructor's arguments, the array length or 0) of each
+#: field in wire order
+_WIRE_ORDER: dict[Any, tuple[tuple[int, int], ...]] = {}
+
+
+def pack_payload(cls: Any, fields: tuple | list) -> Payload:
+    """The :class:`Payload` of a message of class ``cls`` from its fields in the constructor's
+    order (``cls(*fields)`` builds the same message), packed by the class's own ``struct``
+    format without a message object. Raises ``struct.error`` or OverflowError where a field does
+    not fit its wire type, as packing the message does."""
+    order = _WIRE_ORDER.get(cls)
+    if order is None:
+        lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        position = {name: i for i, name in enumerate(cls.fieldnames)}
+        order = _WIRE_ORDER[cls] = tuple(  # a char array is packed whole, as bytes
+            (position[name], 0 if types[name] == "char" else lengths[name])
+            for name in cls.ordered_fieldnames
+        )
+    flat: list[Any] = []
+    for i, n in order:
+        if n:
+            flat.extend(fields[i][:n])
+        else:
+            flat.append(fields[i])
+    return Payload(cls, trimmed(cls.unpacker.pack(*flat)))
+
+
 # ---- the codec ---------------------------------------------------------------------------------
 class Codec:
     """MAVLink 2 encoder/decoder for one link end, with optional signing.
@@ -194,6 +258,8 @@ class Codec:
         and checksum, the same bytes as a pack of its own at a fraction of the cost. So a message
         must not be changed once encoded: build a new one (the telemetry builds each anew)."""
         p = self._p
+        if type(msg) is Payload:
+            return self._frame(msg)
         unsigned = p.signing.secret_key is None
         kept = getattr(msg, "_quadftc_frame", None) if unsigned else None
         if kept is not None and kept[5] == p.srcSystem and kept[6] == p.srcComponent:
@@ -213,6 +279,35 @@ class Codec:
         p.seq = (p.seq + 1) % 256
         self.stats["encoded"] += 1
         return bytes(buf)
+
+    def _frame(self, packed: Payload) -> bytes:
+        """Frame a packed payload with our ids and the next sequence number (signed when a key
+        is set), as pymavlink's ``MAVLink_message.pack`` frames a message."""
+        p = self._p
+        signing = p.signing
+        mid = packed.cls.id
+        payload = packed.payload
+        buf = _HEADER.pack(
+            253,
+            len(payload),
+            _IFLAG_SIGNED if signing.sign_outgoing else 0,
+            0,
+            p.seq,
+            p.srcSystem,
+            p.srcComponent,
+            mid & 0xFFFF,
+            mid >> 16,
+        )
+        buf += payload
+        crc = mcrf4xx(_CRC_EXTRA_BYTE[packed.cls.crc_extra], mcrf4xx(buf[1:]))
+        buf += _CRC.pack(crc)
+        if signing.sign_outgoing:
+            buf += _SIGN_TAIL.pack(signing.link_id, signing.timestamp)[:7]
+            buf += hashlib.sha256(bytes(signing.secret_key) + buf).digest()[:6]
+            signing.timestamp += 1
+        p.seq = (p.seq + 1) % 256
+        self.stats["encoded"] += 1
+        return buf
 
     # -- decoding
     def parse(self, data: bytes) -> list[Any]:

@@ -18,10 +18,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink import mavutil
 
-from link.codec import Codec, _now_signing_timestamp, signing_key_from_passphrase
+from link.codec import Codec, Payload, _now_signing_timestamp, signing_key_from_passphrase, trimmed
 from link.dialect import (
     DIALECT_NAME,
     ID_RANGE,
+    MESSAGE_CLASSES,
     MODULE_PATH,
     MSG_IDS,
     XML_PATH,
@@ -549,3 +550,32 @@ def test_a_second_link_reusing_a_frame_sends_the_bytes_of_its_own_pack(seqs, fie
     assert other.encode(msg)[5] == 8
     signed = Codec(7, 1, signing_key=bytes(32))
     assert len(signed.encode(msg)) == len(shared) + 13
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    name=st.sampled_from(sorted(MESSAGE_CLASSES)),
+    ids=st.tuples(st.integers(1, 255), st.integers(0, 255), st.integers(0, 255)),
+    signed=st.booleans(),
+    cut=st.integers(0, 300),
+)
+def test_a_packed_payload_frames_into_the_bytes_of_its_message(name, ids, signed, cut):
+    """A :class:`Payload` (a message packed elsewhere, as the swarm packs its telemetry per
+    batch) framed by a codec is byte for byte the frame of the message itself: header, sequence
+    number, checksum and signature; also where the payload's trailing zero bytes were cut."""
+    sysid, compid, seq = ids
+    msg = make(name, defaults=True)
+    key = bytes(range(32)) if signed else None
+    theirs, ours = (Codec(sysid, compid, signing_key=key, timestamp_10us=99) for _ in range(2))
+    theirs.mav.seq = ours.mav.seq = seq
+    frame = theirs.encode(msg)
+    payload = frame[10 : 10 + frame[1]]
+    # a payload cut short of its zeros at random: the wire form of a message with those zeros
+    raw = payload + bytes(max(0, cut - len(payload)))
+    packed = Payload(MESSAGE_CLASSES[name], trimmed(raw))
+    assert ours.encode(packed) == frame
+    assert ours.mav.seq == theirs.mav.seq and ours.stats["encoded"] == 1
+    if signed:
+        assert ours.mav.signing.timestamp == theirs.mav.signing.timestamp
+    (back,) = Codec(255, 190, signing_key=key, timestamp_10us=99).parse(frame)
+    assert back.get_type() == name == packed.get_type() and packed.get_msgId() == msg.get_msgId()

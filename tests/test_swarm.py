@@ -25,9 +25,13 @@ from vehicle_processes import heartbeats
 from firmware_sim.config.scenario import load_scenario, paper_scenario_path
 from firmware_sim.model.faults import FaultSegment
 from firmware_sim.sim.batch_member import BatchMember, SharedInBatch
+from firmware_sim.sim.kernel import LOG_SLICES, LOG_WIDTH
 from firmware_sim.sim.simulation import Simulation
-from firmware_sim.vehicle.config import default_scenario
+from firmware_sim.vehicle.config import VehicleConfig, default_scenario
+from firmware_sim.vehicle.core import SimVehicle
+from firmware_sim.vehicle.mavlink.batch_payloads import BATCHED
 from firmware_sim.vehicle.mavlink.links import StreamIntervals
+from firmware_sim.vehicle.mavlink.node import MavNode
 from firmware_sim.vehicle.mavlink.state_frames import state_frames
 from firmware_sim.vehicle.mavlink.streams import Streams
 from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
@@ -35,11 +39,23 @@ from firmware_sim.vehicle.swarm_app import config_from_args, configure_swarm_par
 from ground_station import gcs
 from ground_station.client import Vehicle
 from link import frames
-from link.dialect import MAV_MODE_FLAG_SAFETY_ARMED
+from link.codec import Codec
+from link.dialect import (
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+)
 from link.processes import stop_process
 from link.udp import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the messages a vehicle packs from its own fields (Streams.packed)
+PER_VEHICLE = (
+    MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    MAVLINK_MSG_ID_ATTITUDE_TARGET,
+)
 # mavsdk_grpc's own start-up uses importlib.resources.path (deprecated; not ours)
 pytestmark = pytest.mark.filterwarnings("ignore:path is deprecated:DeprecationWarning")
 
@@ -103,6 +119,60 @@ def test_a_batch_converts_its_state_once_a_tick_and_each_member_reads_its_row():
     # a lone simulation is its own batch of one
     alone = Simulation(sc, log_every=0, unbounded=True)
     assert state_frames(alone)[1] == 0 and len(state_frames(alone)[0].attitude) == 1
+
+
+def test_a_batch_packs_its_high_rate_telemetry_as_each_vehicle_would_build_it():
+    """Every row of a batch's packed ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+    GLOBAL_POSITION_INT and HIL_STATE_QUATERNION, and each vehicle's SERVO_OUTPUT_RAW,
+    POSITION_TARGET_LOCAL_NED and ATTITUDE_TARGET packed from its fields, frame, signed or not,
+    into the bytes of the message the vehicle builds; a row whose figures a message cannot
+    carry is left to the vehicle, whose message then fails to encode as before."""
+    sc = load_scenario(paper_scenario_path(3))
+    seeds = [1, 2, 3, 4, 5]
+    batch = Simulation(sc, seeds=seeds, log_every=0, unbounded=True)
+    batch.advance(300, np.zeros((5, 300, 18)))
+    batch.x[1:3, 4] = (0.3, -0.3)  # headings either side of north
+    batch.x[3, 7] = 400.0  # 400 m/s: past GLOBAL_POSITION_INT's int16 [cm/s]
+    batch.x[4, 6] = 1e39  # [m]: past float32
+    vehicles = []
+    rng = np.random.default_rng(5)
+    for row, seed in enumerate(seeds):
+        home = (47.4, 8.5 + 0.01 * (row == 1), 500.0)  # vehicle 1's home is its own
+        cfg = VehicleConfig(
+            scenario=sc, seed=seed, sysid=row + 1, gcs_udp=("127.0.0.1", free_port()),
+            bind_gcs=("127.0.0.1", 0), api_udp=None, bind_api=None, home=home,
+        )  # fmt: skip
+        veh = SimVehicle(cfg, sim=BatchMember(batch, row))
+        veh.attach_node(MavNode(veh))
+        veh.after_step(rng.normal(size=(1, LOG_WIDTH)))  # its last log row: rotor speeds ...
+        veh.sim.armed[:] = row != 0  # vehicle 1 disarmed: its motors at 1000 us
+        vehicles.append(veh)
+    vehicles[2].last_row[LOG_SLICES["omega"]][1] = np.nan  # a rotor speed that is not finite
+    vehicles[3].ref_row[3] = 1e39  # a reference velocity past float32
+    try:
+        unpacked = set()
+        for veh in vehicles:
+            streams = veh.node.streams
+            for mid in (*BATCHED, *PER_VEHICLE):
+                packed, built = streams.packed(mid), streams.build(mid)
+                for key in (None, bytes(range(32))):
+                    ours, theirs = (
+                        Codec(veh.cfg.sysid, 1, signing_key=key, timestamp_10us=7) for _ in range(2)
+                    )
+                    if packed is None:
+                        unpacked.add((veh.cfg.sysid, built.get_type()))
+                        with pytest.raises((ValueError, OverflowError)):
+                            theirs.encode(built)
+                    else:
+                        assert ours.encode(packed) == theirs.encode(built), built.get_type()
+        assert unpacked == {
+            (4, "GLOBAL_POSITION_INT"), (4, "HIL_STATE_QUATERNION"),
+            (4, "POSITION_TARGET_LOCAL_NED"),
+            (5, "LOCAL_POSITION_NED"), (5, "GLOBAL_POSITION_INT"), (5, "HIL_STATE_QUATERNION"),
+        }  # fmt: skip
+    finally:
+        for veh in vehicles:
+            veh.close()
 
 
 def test_a_logic_tick_sends_each_stream_due_in_its_ticks_once():

@@ -217,14 +217,17 @@ def vibration(s: Any) -> Any:
 def attitude_target(s: Any) -> Any:
     """ATTITUDE_TARGET: the controller's desired roll, pitch (eq. 5) and yaw as a quaternion,
     no rate targets, and the commanded collective thrust over the maximum."""
+    return mav.MAVLink_attitude_target_message(*attitude_target_fields(s))
+
+
+def attitude_target_fields(s: Any) -> tuple:
+    """:func:`attitude_target`'s fields, in the message's order."""
     veh = s.veh
     q = s.target_quaternion_frd()
     u1 = veh.last_row[LOG_SLICES["u_cmd"]][0]
     af = veh.scenario.airframe
     thr = u1 / (max_thrust_accel(af) * af.m / 0.9) if math.isfinite(u1) and veh.armed else 0.0
-    return mav.MAVLink_attitude_target_message(
-        s.ms, 0b0000_0111, list(q), 0.0, 0.0, 0.0, min(max(thr, 0.0), 1.0)
-    )
+    return (s.ms, 0b0000_0111, list(q), 0.0, 0.0, 0.0, min(max(thr, 0.0), 1.0))
 
 
 def current_mode(s: Any) -> Any:

@@ -10,6 +10,7 @@ simulation time. Every conversion from the paper frame to NED/FRD goes through
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections.abc import Callable
 from typing import Any
@@ -18,12 +19,14 @@ import numpy as np
 
 from firmware_sim.sim.kernel import LOG_SLICES
 from firmware_sim.vehicle.mavlink import flight_messages
+from firmware_sim.vehicle.mavlink.batch_payloads import BATCHED, batch_of
 from firmware_sim.vehicle.mavlink.faults import CHANNELS, FAIL_UNIT_CHANNELS, KIND_CODE
 from firmware_sim.vehicle.mavlink.links import Link, Node
 from firmware_sim.vehicle.mavlink.state_frames import state_frames
 from firmware_sim.vehicle.modes import MODE_MISSION
 from firmware_sim.vehicle.params import STREAMS
 from link import frames
+from link.codec import Payload, pack_payload
 from link.dialect import (
     FAILURE_UNIT_SENSOR_GPS,
     FAILURE_UNIT_SENSOR_GYRO,
@@ -172,6 +175,23 @@ class Streams:
             MAVLINK_MSG_ID_HIL_STATE_QUATERNION: lambda: flight_messages.hil_state_quaternion(self),
             MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: lambda: flight_messages.named_estimates(self),
         }
+        #: the messages :meth:`packed` packs from this vehicle's fields: (class, fields in the
+        #: constructor's order)
+        self._fields: dict[int, tuple[Any, Callable[[], tuple]]] = {
+            MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: (
+                mav.MAVLink_servo_output_raw_message,
+                self._servo_output_fields,
+            ),
+            MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: (
+                mav.MAVLink_position_target_local_ned_message,
+                self._position_target_fields,
+            ),
+            MAVLINK_MSG_ID_ATTITUDE_TARGET: (
+                mav.MAVLink_attitude_target_message,
+                lambda: flight_messages.attitude_target_fields(self),
+            ),
+        }
+        self._batch: tuple[Any, ...] | None = None  # (sim, its conversions, payloads, row)
 
     # ---- schedules ---------------------------------------------------------------------------
     def ticks(self, hz: float) -> int:
@@ -218,7 +238,7 @@ class Streams:
             for mid in self.due(lk, k, span):
                 m = cache.get(mid)
                 if m is None:
-                    m = cache[mid] = self.build(mid)
+                    m = cache[mid] = self.packed(mid) or self.build(mid)
                 if isinstance(m, list):
                     out.extend(m)
                 elif m is not None:
@@ -297,6 +317,28 @@ class Streams:
         """True for the messages a stream or REQUEST_MESSAGE may ask for: every stream's,
         AUTOPILOT_VERSION and PROTOCOL_VERSION."""
         return mid in self._builders
+
+    def packed(self, mid: int) -> Payload | None:
+        """Message ``mid`` packed without a message object: by its batch for every vehicle at
+        once (:mod:`~firmware_sim.vehicle.mavlink.batch_payloads`) or from this vehicle's
+        fields (SERVO_OUTPUT_RAW, POSITION_TARGET_LOCAL_NED, ATTITUDE_TARGET); None for the
+        other messages and where the vehicle's figures do not fit the message (then
+        :meth:`build` builds it, and its encoding reports why)."""
+        fields = self._fields.get(mid)
+        if fields is not None:
+            cls, args = fields
+            try:
+                return pack_payload(cls, args())
+            except (struct.error, OverflowError, ValueError):
+                return None
+        if mid not in BATCHED:
+            return None
+        sim = self.veh.sim
+        batch = self._batch
+        if batch is None or batch[0] is not sim:  # the vehicle's simulation, once
+            batch = self._batch = (sim, *batch_of(sim))
+        _sim, converted, payloads, row = batch
+        return payloads.get(converted, mid, row, self.veh.t, self.node.home)
 
     def build(self, mid: int) -> Any:
         """Build message ``mid`` from the vehicle's current state (None if not available)."""
@@ -418,6 +460,11 @@ class Streams:
         )
 
     def _servo_output_raw(self) -> Any:
+        return mav.MAVLink_servo_output_raw_message(*self._servo_output_fields())
+
+    def _servo_output_fields(self) -> tuple:
+        """SERVO_OUTPUT_RAW's fields: the rotor speeds as PWM [us], 1000 (stopped) to 2000 (at
+        omega_max), 1000 disarmed; 0 for a speed that is not finite."""
         veh = self.veh
         om = veh.last_row[LOG_SLICES["omega"]]
         omax = veh.scenario.truth.omega_max
@@ -426,7 +473,7 @@ class Streams:
             if veh.armed
             else [1000] * 4
         )
-        return mav.MAVLink_servo_output_raw_message(self.us & 0xFFFFFFFF, 0, *pwm, *([0] * 4))
+        return (self.us & 0xFFFFFFFF, 0, *pwm, *([0] * 12))
 
     def _mission_current(self) -> Any:
         """MISSION_CURRENT: the current item, the count and PX4's mission state (no mission,
@@ -448,15 +495,17 @@ class Streams:
         )
 
     def _position_target(self) -> Any:
+        return mav.MAVLink_position_target_local_ned_message(*self._position_target_fields())
+
+    def _position_target_fields(self) -> tuple:
+        """POSITION_TARGET_LOCAL_NED's fields: the reference of this tick in NED."""
         ref = self.veh.ref_row
         n, e, d = frames.pos_paper_to_ned(ref[0], ref[1], ref[2])
         vn, ve, vd = frames.vel_paper_to_ned(ref[3], ref[4], ref[5])
         an, ae, ad = frames.vel_paper_to_ned(ref[6], ref[7], ref[8])
         yaw = frames.att_paper_to_frd(0.0, 0.0, ref[15])[2]
         yaw_rate = frames.rates_paper_to_frd(0.0, 0.0, ref[16])[2]
-        return mav.MAVLink_position_target_local_ned_message(
-            self.ms, MAV_FRAME_LOCAL_NED, 0, n, e, d, vn, ve, vd, an, ae, ad, yaw, yaw_rate
-        )
+        return (self.ms, MAV_FRAME_LOCAL_NED, 0, n, e, d, vn, ve, vd, an, ae, ad, yaw, yaw_rate)
 
     def _home_position(self) -> Any:
         lat, lon, alt = self.node.home_global
