@@ -7,7 +7,9 @@ corrupted file is never used (docs/observer.md, "The design cache").
 
 from __future__ import annotations
 
+import copy
 import hashlib
+import io
 import json
 import os
 import tempfile
@@ -95,12 +97,37 @@ def save_design(result: DesignResult, path: Path) -> Path:
     return path
 
 
+#: the designs this process read and verified, by (path, sha256 of the file's bytes, expected
+#: key): the same bytes verify the same way, so each file is verified once per process (a
+#: batch or campaign builds many simulations, each loading the observer's design)
+_VERIFIED: dict[tuple[str, str, str | None], DesignResult] = {}
+_VERIFIED_MAX = 8
+
+
 def read_design_file(path: Path, expected_key: str | None = None) -> DesignResult:
     """Read and re-verify a design file. Raises CacheError when it is unreadable, its content hash
     does not match (corrupted), its model hash differs from ``expected_key`` or from the hash of
-    its own stored model (stale), or it fails verification."""
+    its own stored model (stale), or it fails verification. A file whose bytes this process has
+    verified already is not verified again (a copy of that result is returned); a file whose
+    bytes changed is read and verified anew."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        raw = Path(path).read_bytes()
+    except OSError as e:
+        raise CacheError(f"{path}: unreadable design file ({type(e).__name__}: {e})") from None
+    memo_key = (str(path), hashlib.sha256(raw).hexdigest(), expected_key)
+    known = _VERIFIED.get(memo_key)
+    if known is not None:
+        return copy.deepcopy(known)
+    r = _read_design_bytes(path, raw, expected_key)
+    if len(_VERIFIED) >= _VERIFIED_MAX:
+        _VERIFIED.pop(next(iter(_VERIFIED)))
+    _VERIFIED[memo_key] = copy.deepcopy(r)
+    return r
+
+
+def _read_design_bytes(path: Path, raw: bytes, expected_key: str | None) -> DesignResult:
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             meta_s = str(z["meta"][()])
             content = str(z["content_sha256"][()])
             arrays = {k: np.array(z[k]) for k in ("P", "H", "L1", "P_nom", "scalars")}

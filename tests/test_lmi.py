@@ -226,6 +226,31 @@ def test_corrupted_cache_is_refused(
         design_cache.load_design(None, lmi.DEFAULT_OPTIONS, directory=tmp_path)
 
 
+def test_a_file_is_verified_once_per_process_until_its_bytes_change(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every simulation loads the observer's design: the same bytes are verified once, each
+    caller gets its own copy, and a file rewritten (here corrupted in place) is verified anew."""
+    path = tmp_path / "design.npz"
+    shutil.copy(design_cache.shipped_design_path(), path)
+    first = design_cache.read_design_file(path)
+    checked = []
+    monkeypatch.setattr(design_cache, "verify_design", lambda r: checked.append(r) or boom())
+
+    def boom() -> None:
+        raise AssertionError("verified again")
+
+    again = design_cache.read_design_file(path)
+    assert not checked and again is not first and again.H is not first.H
+    np.testing.assert_array_equal(again.H, first.H)
+    again.H[0, 0] += 1.0  # the next caller's copy is not this one
+    assert design_cache.read_design_file(path).H[0, 0] == first.H[0, 0]
+    monkeypatch.undo()
+    _flip(path, 0.6)
+    with pytest.raises(design_cache.CacheError):
+        design_cache.read_design_file(path)
+
+
 def test_save_refuses_unverified(shipped: lmi.DesignResult, tmp_path: Path) -> None:
     r = dataclasses.replace(shipped, status="refused")
     with pytest.raises(lmi.DesignError):
