@@ -32,8 +32,6 @@ import tempfile
 import time
 from pathlib import Path
 
-from startup import extract  # benchmarks/startup.py: run as a script, its folder is on sys.path
-
 ROOT = Path(__file__).resolve().parents[1]
 
 #: instances the measured swarms use (ports 18570 + i, 14580 + i): clear of the tests' ranges
@@ -41,7 +39,8 @@ FIRST_INSTANCE = 150
 
 
 def child(count: int, ticks: int, low_rate: bool) -> dict[str, float]:
-    """Build the swarm from the tree on ``sys.path`` and time ``ticks`` logic ticks."""
+    """Build the swarm from the tree on ``sys.path`` (``PYTHONPATH``: the round's tree) and
+    time ``ticks`` logic ticks."""
     from firmware_sim.vehicle.config import default_scenario
     from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
 
@@ -99,7 +98,11 @@ def run_round(tree: Path, args: argparse.Namespace, env: dict[str, str]) -> dict
     )
     if done.returncode != 0:
         raise RuntimeError(f"the round on {tree} failed:\n{done.stderr[-2000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    figures = json.loads(done.stdout.strip().splitlines()[-1])
+    flew = figures.pop("tree")
+    if Path(flew).resolve() != tree.resolve():  # each tree's round must fly that tree's code
+        raise RuntimeError(f"the round meant for {tree} imported the code of {flew}")
+    return figures
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,12 +118,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.count < 1 or args.ticks < 1 or args.rounds < 1:
         p.error("--count, --ticks and --rounds: expected at least 1")
     if args.child:
-        print(json.dumps(child(args.count, args.ticks, args.low_rate)))
+        import firmware_sim
+
+        figures = child(args.count, args.ticks, args.low_rate)
+        print(json.dumps({**figures, "tree": str(Path(firmware_sim.__file__).parents[1])}))
         return 0
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}  # as quadftc swarm sets it
         trees = {"after (this tree)": (ROOT, env)}
         if args.before:
+            # here, not at the top: benchmarks/startup.py (run as a script, its folder is on
+            # sys.path) puts this checkout first on sys.path, and a round's process, which
+            # imports the module too, would fly this tree's code for REV's
+            from startup import extract
+
             try:
                 before = extract(args.before, Path(tmp) / "before")
             except subprocess.CalledProcessError as e:
