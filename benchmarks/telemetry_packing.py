@@ -28,7 +28,8 @@ from firmware_sim.vehicle.mavlink.streams import Streams
 from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
 
 #: instances the measured swarm uses (ports 18570 + i, 14580 + i): clear of the tests' ranges
-FIRST_INSTANCE = 150
+#: and of swarm_tick.py's (150), whose documented command the suite may run at the same time
+FIRST_INSTANCE = 170
 
 
 def measure(count: int, rounds: int, every: int) -> dict[str, object]:
