@@ -38,33 +38,52 @@ ROOT = Path(__file__).resolve().parents[1]
 FIRST_INSTANCE = 150
 
 
+class LoopbackSwarm:
+    """A swarm of ``count`` vehicles of the default scenario (PX4's stream rates unless
+    ``low_rate``) from instance ``first_instance``, every link sending to one loopback socket
+    that :meth:`drain` empties; the tree it is built from is the one on ``sys.path``."""
+
+    def __init__(self, count: int, first_instance: int, low_rate: bool = False) -> None:
+        from firmware_sim.vehicle.config import default_scenario
+        from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
+
+        self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sink.bind(("127.0.0.1", 0))
+        self.sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
+        self.sink.setblocking(False)
+        port = self.sink.getsockname()[1]
+        cfg = SwarmConfig(
+            members=members_for([default_scenario()], count, None, first_instance),
+            gcs_udp=("127.0.0.1", port),
+            api_udp_base=("127.0.0.1", port),
+            low_rate=low_rate,
+        )
+        self.swarm = Swarm(cfg)
+        try:
+            self.swarm.open()
+        except BaseException:
+            self.sink.close()
+            raise
+
+    def drain(self) -> int:
+        """Empty the socket; returns the bytes received."""
+        n = 0
+        try:
+            while True:
+                n += len(self.sink.recv(65536))
+        except BlockingIOError:
+            return n
+
+    def close(self) -> None:
+        self.swarm.close_links()
+        self.sink.close()
+
+
 def child(count: int, ticks: int, low_rate: bool) -> dict[str, float]:
     """Build the swarm from the tree on ``sys.path`` (``PYTHONPATH``: the round's tree) and
     time ``ticks`` logic ticks."""
-    from firmware_sim.vehicle.config import default_scenario
-    from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
-
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
-    sink.setblocking(False)
-    port = sink.getsockname()[1]
-    cfg = SwarmConfig(
-        members=members_for([default_scenario()], count, None, FIRST_INSTANCE),
-        gcs_udp=("127.0.0.1", port),
-        api_udp_base=("127.0.0.1", port),
-        low_rate=low_rate,
-    )
-    swarm = Swarm(cfg)
-    swarm.open()
-
-    def drain() -> None:
-        try:
-            while True:
-                sink.recv(65536)
-        except BlockingIOError:
-            pass
-
+    bench = LoopbackSwarm(count, FIRST_INSTANCE, low_rate)
+    swarm, drain = bench.swarm, bench.drain
     try:
         for _ in range(20):
             swarm.step()
@@ -76,8 +95,7 @@ def child(count: int, ticks: int, low_rate: bool) -> dict[str, float]:
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
         kernel = swarm.kernel_s - kernel0
     finally:
-        swarm.close_links()
-        sink.close()
+        bench.close()
     return {
         "wall_ms_per_tick": 1e3 * wall / ticks,
         "cpu_ms_per_tick": 1e3 * cpu / ticks,

@@ -19,13 +19,13 @@ import argparse
 import json
 import os
 import platform
-import socket
 import statistics
 import time
 
-from firmware_sim.vehicle.config import default_scenario
+# benchmarks/swarm_tick.py: run as a script, this folder is on sys.path
+from swarm_tick import LoopbackSwarm
+
 from firmware_sim.vehicle.mavlink.streams import Streams
-from firmware_sim.vehicle.swarm import Swarm, SwarmConfig, members_for
 
 #: instances the measured swarm uses (ports 18570 + i, 14580 + i): clear of the tests' ranges
 #: and of swarm_tick.py's (150), whose documented command the suite may run at the same time
@@ -34,32 +34,13 @@ FIRST_INSTANCE = 170
 
 def measure(count: int, rounds: int, every: int) -> dict[str, object]:
     """CPU time per logic tick [ms] of both paths, round by round."""
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
-    sink.setblocking(False)
-    port = sink.getsockname()[1]
-    cfg = SwarmConfig(
-        members=members_for([default_scenario()], count, None, FIRST_INSTANCE),
-        gcs_udp=("127.0.0.1", port),
-        api_udp_base=("127.0.0.1", port),
-    )
-    swarm = Swarm(cfg)
+    bench = LoopbackSwarm(count, FIRST_INSTANCE)
+    swarm, drain = bench.swarm, bench.drain
     packed = Streams.packed
     paths = {"packed": packed, "built": lambda _streams, _mid: None}
     figures: dict[str, list[float]] = {name: [] for name in paths}
     received = 0
-
-    def drain() -> int:
-        n = 0
-        try:
-            while True:
-                n += len(sink.recv(65536))
-        except BlockingIOError:
-            return n
-
     try:
-        swarm.open()
         for _ in range(30):  # untimed: kernel load, first messages
             swarm.step()
             drain()
@@ -76,8 +57,7 @@ def measure(count: int, rounds: int, every: int) -> dict[str, object]:
                 figures[name].append(1e3 * (time.process_time() - cpu0) / every)
     finally:
         Streams.packed = packed  # type: ignore[method-assign]
-        swarm.close_links()
-        sink.close()
+        bench.close()
     ratios = [p / b for p, b in zip(figures["packed"], figures["built"], strict=True)]
     return {
         "vehicles": count,

@@ -538,14 +538,15 @@ def test_a_swarm_refuses_to_listen_on_one_zenoh_endpoint(capsys):
 
 
 @pytest.mark.parametrize(
-    ("argv", "expected"),
+    ("script", "argv", "expected"),
     [
-        (["--count", "0"], "--count, --ticks and --rounds: expected at least 1"),
-        (["--before", "no-such-revision"], "--before no-such-revision: git cannot archive it"),
+        ("swarm_tick", ["--count", "0"], "--count, --ticks and --rounds: expected at least 1"),
+        ("swarm_tick", ["--before", "no-such-revision"], "--before no-such-revision: git cannot"),
+        ("telemetry_packing", ["--every", "0"], "--count, --rounds and --every: expected at least"),
     ],
 )
-def test_the_tick_benchmark_refuses_bad_input_naming_it(argv, expected):
-    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "swarm_tick.py"
+def test_the_tick_benchmarks_refuse_bad_input_naming_it(script, argv, expected):
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / f"{script}.py"
     done = subprocess.run(
         [sys.executable, str(bench), *argv], capture_output=True, text=True, timeout=60
     )
