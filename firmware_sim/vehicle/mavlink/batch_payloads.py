@@ -2,7 +2,7 @@
 
 ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and GLOBAL_POSITION_INT (50 Hz on every link
 at PX4's rates) and HIL_STATE_QUATERNION (the ground truth, 25 Hz on the API link) come from the
-vehicle's state alone. :func:`batch_payload` packs each of them for every vehicle of a
+vehicle's state alone. :class:`BatchPayloads` packs each of them for every vehicle of a
 simulation the first time one of its vehicles sends it at a tick: the fields of each row from
 :mod:`~firmware_sim.vehicle.mavlink.state_frames`' conversions (the geodetic position for all
 rows at once), packed by the message class's own ``struct`` format into a
@@ -205,13 +205,3 @@ def batch_of(sim: Any) -> tuple[StateFrames, BatchPayloads, int]:
     if found is None:
         found = _BY_SIM[sf.sim] = BatchPayloads()
     return sf, found, row
-
-
-def batch_payload(sim: Any, mid: int, t: float, home: Any) -> Payload | None:
-    """The payload of message ``mid`` for the vehicle flying ``sim`` at time ``t`` [s] and
-    home ``home`` (lat [deg], lon [deg], alt [m]); None when ``mid`` is not packed per batch
-    (:data:`BATCHED`) or the vehicle's figures do not fit it."""
-    if mid not in BATCHED:
-        return None
-    sf, found, row = batch_of(sim)
-    return found.get(sf, mid, row, t, home)
