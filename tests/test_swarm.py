@@ -137,7 +137,7 @@ def test_a_batch_packs_its_high_rate_telemetry_as_each_vehicle_would_build_it():
     vehicles = []
     rng = np.random.default_rng(5)
     for row, seed in enumerate(seeds):
-        home = (47.4, 8.5 + 0.01 * (row == 1), 500.0)  # vehicle 1's home is its own
+        home = (47.4, 8.5 + 0.01 * (row == 1), 500.0)  # the vehicle of row 1 has a home of its own
         cfg = VehicleConfig(
             scenario=sc, seed=seed, sysid=row + 1, gcs_udp=("127.0.0.1", free_port()),
             bind_gcs=("127.0.0.1", 0), api_udp=None, bind_api=None, home=home,
@@ -145,7 +145,7 @@ def test_a_batch_packs_its_high_rate_telemetry_as_each_vehicle_would_build_it():
         veh = SimVehicle(cfg, sim=BatchMember(batch, row))
         veh.attach_node(MavNode(veh))
         veh.after_step(rng.normal(size=(1, LOG_WIDTH)))  # its last log row: rotor speeds ...
-        veh.sim.armed[:] = row != 0  # vehicle 1 disarmed: its motors at 1000 us
+        veh.sim.armed[:] = row != 0  # row 0 (system 1) disarmed: its motors at 1000 us
         vehicles.append(veh)
     vehicles[2].last_row[LOG_SLICES["omega"]][1] = np.nan  # a rotor speed that is not finite
     vehicles[3].ref_row[3] = 1e39  # a reference velocity past float32
