@@ -44,8 +44,7 @@ mav = dialect()
 def _geo(sf: StateFrames, home: tuple[float, float, float]) -> list[tuple[float, ...]]:
     """(lat [deg], lon [deg], alt [m]) of every row, through :func:`link.frames.ned_to_global`
     on arrays (the per-vehicle builders call it on a row's figures alone: the same operations)."""
-    c = sf.columns
-    lat, lon, alt = frames.ned_to_global(c["n"], c["e"], c["d"], *home)
+    lat, lon, alt = frames.ned_to_global(*sf.position, *home)
     columns = [np.asarray(v, dtype=float).reshape(-1).tolist() for v in (lat, lon, alt)]
     return list(zip(*columns, strict=True))
 

@@ -17,9 +17,6 @@ import numpy as np
 
 from link import frames
 
-#: the names of :attr:`StateFrames.columns`
-COLUMNS = ("roll", "pitch", "yaw", "p", "q", "r", "qw", "qx", "qy", "qz")
-COLUMNS += ("n", "e", "d", "vn", "ve", "vd")
 #: the conversions of each simulation, dropped with it
 _BY_SIM: weakref.WeakKeyDictionary[Any, StateFrames] = weakref.WeakKeyDictionary()
 
@@ -32,8 +29,8 @@ class StateFrames:
     ``quaternion`` (w, x, y, z) of that attitude; ``ned`` (n, e, d [m], vn, ve, vd [m/s]);
     ``target_quaternion`` the controller's desired attitude (roll, pitch, yaw of its
     ``ctrl_out``) as a quaternion, or (1, 0, 0, 0) where one of them is not finite.
-    ``columns`` holds the same figures as float64 arrays of one value per vehicle, by name:
-    ``roll pitch yaw p q r qw qx qy qz n e d vn ve vd`` (the batched telemetry packs them).
+    ``position`` holds (n, e, d) [m] as float64 arrays of one value per vehicle (the batched
+    telemetry converts them to geodetic coordinates for all vehicles at once).
     """
 
     def __init__(self, sim: Any) -> None:
@@ -43,7 +40,7 @@ class StateFrames:
         self.quaternion: list[tuple[float, ...]] = []
         self.ned: list[tuple[float, ...]] = []
         self.target_quaternion: list[tuple[float, ...]] = []
-        self.columns: dict[str, np.ndarray] = {}
+        self.position: tuple[np.ndarray, ...] = ()
 
     def refresh(self) -> StateFrames:
         """Convert the state of tick ``sim.k`` if not done yet; returns self."""
@@ -62,15 +59,10 @@ class StateFrames:
         with np.errstate(invalid="ignore"):
             tq = np.array(frames.quaternion_frd(troll, tpitch, tyaw), ndmin=2)
         tq[:, ~finite] = np.array([[1.0], [0.0], [0.0], [0.0]])
-        quaternion = frames.quaternion_frd(roll, pitch, yaw)
         self.attitude = _rows(roll, pitch, yaw, p, q, r)
-        self.quaternion = _rows(*quaternion)
+        self.quaternion = _rows(*frames.quaternion_frd(roll, pitch, yaw))
         self.ned = _rows(n, e, d, vn, ve, vd)
-        figures = (roll, pitch, yaw, p, q, r, *quaternion, n, e, d, vn, ve, vd)
-        self.columns = {
-            name: np.asarray(column, dtype=float).reshape(-1)
-            for name, column in zip(COLUMNS, figures, strict=True)
-        }
+        self.position = tuple(np.asarray(v, dtype=float).reshape(-1) for v in (n, e, d))
         self.target_quaternion = _rows(*tq)
         self.k = sim.k
         return self
