@@ -164,9 +164,9 @@ def fuzz(
         rep.dropped = tg.dropped
         if tracer is not None:
             rep.arcs = len(tracer.arcs)
-            for name, (path, cls) in REPORTED.items():
+            for name, (files, cls) in REPORTED.items():
                 hit = total = 0
-                for f in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+                for f in files:
                     ex = executable_lines(f, cls)
                     hit, total = hit + len(tracer.lines[str(f)] & ex), total + len(ex)
                 rep.coverage[name] = (hit, total)

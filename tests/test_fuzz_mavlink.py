@@ -143,7 +143,7 @@ def test_short_coverage_guided_run():
     r = d["rejections"]
     for reason in ("wrong_target", "command_unsupported", "fault_rejected", "frame_bad_crc"):
         assert r.get(reason, 0) > 0, r
-    assert d["coverage"]["firmware_sim/vehicle/mavlink/"]["percent"] > 40
+    assert d["coverage"]["firmware_sim/vehicle/mavlink/ input path"]["percent"] > 40
 
 
 def test_the_oracle_reports_what_did_not_happen(target):

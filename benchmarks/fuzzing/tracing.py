@@ -26,12 +26,20 @@ TRACED = {
     str(CODEC_PATH),
     str(Path(MODULE_PATH).resolve()),
 }
-#: files whose line coverage is reported: name -> (path, class or None for the whole file); a
-#: folder's figure is that of all its files
-REPORTED: dict[str, tuple[Path, str | None]] = {
-    "firmware_sim/vehicle/mavlink/": (VEHICLE_DIR / "mavlink", None),
-    "link/codec.py": (CODEC_PATH, None),
-    "link/codec.py Codec": (CODEC_PATH, "Codec"),
+MAVLINK_FILES = sorted((VEHICLE_DIR / "mavlink").rglob("*.py"))
+#: the node's rooms that only build outgoing telemetry from the vehicle's state: no input is
+#: handled there, so the input path's figure leaves them out (a short run reaches none of them)
+TELEMETRY_ONLY = ("batch_payloads.py", "flight_messages.py", "state_frames.py")
+#: files whose line coverage is reported: name -> (files, class or None for the whole file); a
+#: figure over several files is that of all their lines
+REPORTED: dict[str, tuple[list[Path], str | None]] = {
+    "firmware_sim/vehicle/mavlink/": (MAVLINK_FILES, None),
+    "firmware_sim/vehicle/mavlink/ input path": (
+        [p for p in MAVLINK_FILES if p.name not in TELEMETRY_ONLY],
+        None,
+    ),
+    "link/codec.py": ([CODEC_PATH], None),
+    "link/codec.py Codec": ([CODEC_PATH], "Codec"),
 }
 
 
