@@ -45,9 +45,12 @@ def start_vehicle(port: int, *extra: str, log: Path | None = None) -> subprocess
 stop = stop_process
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="class")
 def shared(tmp_path_factory: pytest.TempPathFactory):
-    """One vehicle for the quick tests, and a connected client."""
+    """One vehicle for the quick tests of :class:`TestOneVehicle`, and a connected client; it
+    stops after them. At --speed 10 it takes a whole core while it runs (it cannot keep up),
+    and kept for the module it ran on through the module's other tests (2026-12-25: 50 s of
+    CPU for its two tests' 4 s)."""
     port = free_port()
     p = start_vehicle(port, log=tmp_path_factory.mktemp("veh"))
     try:
@@ -152,46 +155,49 @@ def test_fly_file_formats(tmp_path: Path) -> None:
 
 # ---- against one vehicle -------------------------------------------------------------------
 @pytest.mark.slow
-def test_params_get_set_and_rejection(shared) -> None:
-    v, _ = shared
-    ps = v.params()
-    assert ps["SYS_AUTOSTART"] == 4001 and isinstance(ps["SYS_AUTOSTART"], int)
-    assert len(ps) >= 20
-    assert v.param_set("MPC_XY_CRUISE", 1.5) == pytest.approx(1.5)
-    assert v.param_get("MPC_XY_CRUISE") == pytest.approx(1.5)
-    assert v.param_set("SYS_FAILURE_EN", 1) == 1  # INT32, bytewise
-    with pytest.raises(ParamRejected, match=r"kept 1\.5"):
-        v.param_set("MPC_XY_CRUISE", 99.0)
-    t = time.monotonic()
-    with pytest.raises(ParamNotFound):
-        v.param_get("NO_SUCH_PARAM", timeout=1.0)
-    assert time.monotonic() - t < 1.6
-    v.param_set("MPC_XY_CRUISE", 1.0)
+class TestOneVehicle:
+    """Quick tests against one shared vehicle (run in this order: the second flies it)."""
 
+    def test_params_get_set_and_rejection(self, shared) -> None:
+        v, _ = shared
+        ps = v.params()
+        assert ps["SYS_AUTOSTART"] == 4001 and isinstance(ps["SYS_AUTOSTART"], int)
+        assert len(ps) >= 20
+        assert v.param_set("MPC_XY_CRUISE", 1.5) == pytest.approx(1.5)
+        assert v.param_get("MPC_XY_CRUISE") == pytest.approx(1.5)
+        assert v.param_set("SYS_FAILURE_EN", 1) == 1  # INT32, bytewise
+        with pytest.raises(ParamRejected, match=r"kept 1\.5"):
+            v.param_set("MPC_XY_CRUISE", 99.0)
+        t = time.monotonic()
+        with pytest.raises(ParamNotFound):
+            v.param_get("NO_SUCH_PARAM", timeout=1.0)
+        assert time.monotonic() - t < 1.6
+        v.param_set("MPC_XY_CRUISE", 1.0)
 
-@pytest.mark.slow
-def test_inject_clear_and_the_estimate_follows(shared) -> None:
-    v, _ = shared
-    if not v.armed:
-        v.arm()
-        v.takeoff(1.5)
-        v.wait_mode("AUTO.LOITER", 30)
-    seg = v.inject_fault("fa4", "bias", value=2.0)
-    assert seg >= 0
-    v.wait_for(lambda x: x.fault_truth is not None and x.fault_truth["f_a"][3] == 2.0, 5, "truth")
-    v.wait_for(
-        lambda x: abs(x.fault_estimate["f_hat_a"][3] - 2.0) < 0.2, 10, "estimate follows fa4"
-    )
-    v.wait_for(lambda x: "fa4" in (x.fault_status or {}).get("active", {}), 5, "status")
-    with pytest.raises(FaultRejected, match=r"overlap|replac"):
-        v.inject_fault("fs1", "stuck", value=1.0)
-        v.inject_fault("fs1", "loe", fraction=0.5)
-    assert v.clear_faults() >= 1
-    v.wait_for(lambda x: x.fault_truth["f_a"][3] == 0.0, 5, "cleared")
-    v.wait_for(lambda x: abs(x.fault_estimate["f_hat_a"][3]) < 0.2, 10, "estimate back to 0")
-    # commands the vehicle refuses name themselves
-    with pytest.raises(CommandRejected, match="DISARM: DENIED"):
-        v.disarm()
+    def test_inject_clear_and_the_estimate_follows(self, shared) -> None:
+        v, _ = shared
+        if not v.armed:
+            v.arm()
+            v.takeoff(1.5)
+            v.wait_mode("AUTO.LOITER", 30)
+        seg = v.inject_fault("fa4", "bias", value=2.0)
+        assert seg >= 0
+        v.wait_for(
+            lambda x: x.fault_truth is not None and x.fault_truth["f_a"][3] == 2.0, 5, "truth"
+        )
+        v.wait_for(
+            lambda x: abs(x.fault_estimate["f_hat_a"][3] - 2.0) < 0.2, 10, "estimate follows fa4"
+        )
+        v.wait_for(lambda x: "fa4" in (x.fault_status or {}).get("active", {}), 5, "status")
+        with pytest.raises(FaultRejected, match=r"overlap|replac"):
+            v.inject_fault("fs1", "stuck", value=1.0)
+            v.inject_fault("fs1", "loe", fraction=0.5)
+        assert v.clear_faults() >= 1
+        v.wait_for(lambda x: x.fault_truth["f_a"][3] == 0.0, 5, "cleared")
+        v.wait_for(lambda x: abs(x.fault_estimate["f_hat_a"][3]) < 0.2, 10, "estimate back to 0")
+        # commands the vehicle refuses name themselves
+        with pytest.raises(CommandRejected, match="DISARM: DENIED"):
+            v.disarm()
 
 
 # ---- whole flights ---------------------------------------------------------------------------
