@@ -1,14 +1,11 @@
 """quadftc built as a wheel from a copy of this checkout and installed into a fresh virtual
-environment, for the tests that use it as a user would (test_wheel.py, test_plugin_package.py).
+environment, as a user installs it, for test_plugin_package.py.
 
 The fresh environment's own pip builds the wheel (in an isolated build environment with the
-``[build-system]`` requirements, from pip's configured indexes). Then either the wheel is
-installed with its dependencies from those indexes, as a user installs it (``from_registry``:
-nothing of the test environment is used), or with ``--no-deps``, the environment seeing the test
-environment's third-party packages through a path file, so that no dependency is downloaded and
-what is tested is what the wheel itself ships.
+``[build-system]`` requirements, from pip's configured indexes), then installs it with its
+dependencies from those indexes: nothing of the test environment is used.
 
-Both install with ``--no-compile``: pip's byte-compiling of every installed module (scipy,
+It installs with ``--no-compile``: pip's byte-compiling of every installed module (scipy,
 numba, cvxpy and the rest) took half the install's time here, and Python compiles (and caches)
 what it imports anyway; the commands run without ``PYTHONDONTWRITEBYTECODE``, so that it does.
 """
@@ -34,12 +31,10 @@ def run(cmd: list[str], cwd: Path, env: dict[str, str], timeout: float = 600) ->
     return r.stdout
 
 
-def install_quadftc(
-    root: Path, from_registry: bool = False, also: tuple[str, ...] = ()
-) -> tuple[Path, dict[str, str]]:
+def install_quadftc(root: Path, also: tuple[str, ...] = ()) -> tuple[Path, dict[str, str]]:
     """(the fresh environment's bin folder, the environment variables to run it with), built
-    under ``root``. ``from_registry``: quadftc's dependencies, and the requirements ``also``,
-    are installed from pip's configured indexes; else the test environment's are used."""
+    under ``root``: quadftc's dependencies, and the requirements ``also``, are installed from
+    pip's configured indexes."""
     # PYTHONDONTWRITEBYTECODE (set on some CI runners) dropped, as a user's shell has it: each
     # command in the fresh environment would otherwise compile every module it imports again
     env = {
@@ -65,14 +60,6 @@ def install_quadftc(
     run([python, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)],
         cwd=root, env=env, timeout=900)  # fmt: skip
     (wheel,) = dist.glob("quadftc-*.whl")
-    if from_registry:
-        run([python, "-m", "pip", "install", "-q", "--no-compile", str(wheel), *also], cwd=root,
-            env=env, timeout=1800)  # fmt: skip
-        return bin_dir, env
-    purelib = run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
-                  cwd=root, env=env).strip()  # fmt: skip
-    # the third-party packages of the test environment, after the fresh one's own site-packages
-    (Path(purelib) / "zz_test_dependencies.pth").write_text(sysconfig.get_path("purelib") + "\n")
-    run([python, "-m", "pip", "install", "-q", "--no-compile", "--no-deps", "--no-index",
-         str(wheel)], cwd=root, env=env)  # fmt: skip
+    run([python, "-m", "pip", "install", "-q", "--no-compile", str(wheel), *also], cwd=root,
+        env=env, timeout=1800)  # fmt: skip
     return bin_dir, env

@@ -1,10 +1,14 @@
-"""The walkthrough of docs/plugins.md, as a user follows it: quadftc built as a wheel and
-installed with its dependencies from pip's configured indexes into a fresh virtual environment
-(nothing of the test environment in it), the example controller package written from the page's
-blocks into an empty folder outside the checkout and installed with ``pip install -e``
-(python-control comes from the package index), then every command of the page run there:
-``quadftc plugins`` finds ``lqr`` through its entry point, ``quadftc run`` flies it, a campaign
-compares it with the ABSMC and ``quadftc report`` writes the report. Every command has a timeout.
+"""quadftc as a user installs it, and the walkthrough of docs/plugins.md as a user follows it.
+
+quadftc is built as a wheel and installed with its dependencies from pip's configured indexes
+into a fresh virtual environment (nothing of the test environment in it). The wheel must hold
+every file the commands need (the dialect XML, the shipped observer design, the scenarios) and
+work outside the checkout. Then the example controller package is written from the page's blocks
+into an empty folder outside the checkout and installed with ``pip install -e`` (python-control
+comes from the package index), and every command of the page is run there: ``quadftc plugins``
+finds ``lqr`` through its entry point, ``quadftc run`` flies it, a campaign compares it with the
+ABSMC and ``quadftc report`` writes the report. Every command has a timeout. One environment
+serves both, since making one costs about a minute of CPU.
 
 The page's blocks are the files of ``examples/quadftc-lqr/`` (checked first, without installing
 anything). The runs are cut to what a test can fly with numba's JIT off (:data:`SHORTER`):
@@ -73,7 +77,7 @@ def walked(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, st
     root = tmp_path_factory.mktemp("plugin-package")
     t0 = time.perf_counter()
     # pytest: the example package's own tests run there too
-    bin_dir, env = install_quadftc(root, from_registry=True, also=("pytest",))
+    bin_dir, env = install_quadftc(root, also=("pytest",))
     env["PATH"] = f"{bin_dir}:{env.get('PATH', '')}"  # `pip` and `quadftc` are the fresh ones
     env["NUMBA_DISABLE_JIT"] = "1"
     work = root / "work"
@@ -148,3 +152,53 @@ def test_the_walkthrough_flies_compares_and_reports(walked):
     assert all(r["n"] == 1 and r["n_error"] == 0 and r["n_diverged"] == 0 for r in rows.values())
     html = (report / "report.html").read_text()
     assert "lqr" in html and "absmc" in html
+
+
+WHEEL_CHECK = """\
+name = "wheel-check"
+duration_s = 1.0
+[reference]
+type = "hover"
+position = [0.0, 0.0, 1.0]
+[wind]
+speed_mps = 8.0
+attitude_speed_mps = 5.0
+"""
+
+
+@pytest.mark.slow
+def test_the_wheel_ships_what_the_commands_need_and_runs_outside_the_checkout(walked):
+    """The built-in controller and observer fly the shipped files from site-packages."""
+    bin_dir, env, work, _out = walked
+    py = str(bin_dir / "python")
+    version = run([str(bin_dir / "quadftc"), "--version"], work, env)
+    assert version.strip().startswith("quadftc ")
+    shipped = run(
+        [
+            py,
+            "-c",
+            "from firmware_sim.config.scenario import paper_scenario_path as p; print(p(3))",
+        ],
+        work,
+        env,
+    ).strip()
+    assert "site-packages" in shipped and str(REPO) not in shipped
+    check = run([str(bin_dir / "quadftc"), "scenario", "check", shipped], work, env)
+    assert "valid" in check.splitlines()[0]
+    (work / "wheel_check.toml").write_text(WHEEL_CHECK)
+    out = run([str(bin_dir / "quadftc"), "run", "wheel_check.toml", "--json"], work, env)
+    assert '"duration_s": 1.0' in out and '"diverged": false' in out
+    record = run(
+        [py, "-c",
+         "import importlib.metadata as m; print('\\n'.join(str(f) for f in m.files('quadftc')))"],
+        work,
+        env,
+    ).split()  # fmt: skip
+    for needed in (
+        "link/dialect/quadftc.xml",
+        "firmware_sim/data/default_design.npz",
+        "scenarios/paper/s1_wind.toml",
+        "scenarios/campaigns/paper.toml",
+    ):
+        assert needed in record, needed
+    assert not any(name.startswith(("tests/", "benchmarks/")) for name in record)
