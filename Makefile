@@ -13,12 +13,19 @@ $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
+# pip byte-compiles what it installs one file at a time; compileall does it on every core (from
+# an empty pip cache on 2 cores, 2026-12-25: 77 s for the dev install with pip compiling, 40 s
+# without plus 21 s of compileall). A file that does not compile is skipped, as pip skips it.
+COMPILE_VENV := $(BIN)/python -m compileall -q -j 0 $(VENV)/lib || true
+
 $(BASE): pyproject.toml | $(VENV)/bin/python
-	$(BIN)/python -m pip install --quiet -e .
+	$(BIN)/python -m pip install --quiet --no-compile -e .
+	$(COMPILE_VENV)
 	touch $(BASE)
 
 $(DEV): pyproject.toml $(BASE)
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[dev]'
+	$(COMPILE_VENV)
 	touch $(DEV)
 
 ## demo: install (the base dependencies only), then fly the paper's scenario 3 and print its
