@@ -13,9 +13,9 @@ $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-# pip byte-compiles what it installs one file at a time; compileall does it on every core (from
-# an empty pip cache on 2 cores, 2026-12-25: 77 s for the dev install with pip compiling, 40 s
-# without plus 21 s of compileall). A file that does not compile is skipped, as pip skips it.
+# pip byte-compiles what it installs one file at a time; compileall does it on every core (fresh
+# clone, empty pip cache, 2 cores, 2026-12-25: `make .venv/.installed-dev` 98 s with pip
+# compiling, 87 s so). A file that does not compile is skipped, as pip skips it.
 COMPILE_VENV := $(BIN)/python -m compileall -q -j 0 $(VENV)/lib || true
 
 $(BASE): pyproject.toml | $(VENV)/bin/python
