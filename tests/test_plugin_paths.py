@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 import pytest
+from numba import njit
+from numba.core.errors import TypingError
 
 from firmware_sim.config.errors import ConfigError
 from firmware_sim.config.gains import parse_gains
@@ -20,6 +22,7 @@ from firmware_sim.fcs.pid import PID, pid_controller_step
 from firmware_sim.fcs.plugin import ControllerPlugin, ObserverPlugin
 from firmware_sim.registry import NUIO, controller
 from firmware_sim.sim.kernel import FAIL_DIVERGED
+from firmware_sim.sim.plugin_calls import call_controller, kernel_step
 from firmware_sim.sim.simulation import Simulation
 from firmware_sim.vehicle.config import VehicleConfig
 from firmware_sim.vehicle.core import SimVehicle
@@ -32,6 +35,38 @@ PID_FROM_PYTHON = dataclasses.replace(
 NUIO_FROM_PYTHON = dataclasses.replace(
     NUIO, name="nuio-from-python", step=NUIO.step.py_func, jit=False
 )
+
+
+@njit
+def _control_once(step, y, est, ref, P_nom, params, state, U, out):
+    call_controller(step, 7, 1e-3, y, est, ref, P_nom, 1200.0, params, state, U, out)
+
+
+def test_a_step_called_by_its_address_writes_what_the_step_itself_writes():
+    """The kernel calls a compiled step through its cfunc's address (sim/plugin_calls.py): the
+    PID's outputs and state equal those of its numba function called directly, and of that
+    function bound into compiled code (as benchmarks/step.py binds it). Arguments that do not have
+    the signature's types are refused when the caller compiles, naming the argument."""
+    sim = Simulation(_scenario(2, 0.1), controller="pid")
+    rng = np.random.default_rng(3)
+    y = rng.normal(0.0, 0.3, 12)
+    est = rng.normal(0.0, 0.1, 32)
+    ref = rng.normal(0.0, 1.0, 18)
+    results = []
+    for how in ("address", "function", "bound"):
+        state, U, out = sim.ctrl_s[0].copy(), np.zeros(4), np.zeros(24)
+        args = (y, est, ref, sim.Pn[0], sim.ctrl_p[0], state, U, out)
+        if how == "address":
+            _control_once(kernel_step(PID), *args)
+        elif how == "function":
+            pid_controller_step(7, 1e-3, *args[:4], 1200.0, *args[4:])
+        else:
+            _control_once(pid_controller_step, *args)
+        results.append(np.concatenate([state, U, out]))
+    assert np.isfinite(results[0][-28:-24]).all()
+    assert results[0].tobytes() == results[1].tobytes() == results[2].tobytes()
+    with pytest.raises(TypingError, match=r"plug-in step argument 2: got array\(float32"):
+        _control_once(kernel_step(PID), y.astype(np.float32), *args[1:])
 
 
 def _scenario(n: int, duration: float):

@@ -4,7 +4,8 @@ Both the batch stepper and the real-time vehicle call :func:`run_chunk` (serial 
 :func:`run_chunk_parallel` (same source, vehicles spread over cores); vehicles never interact, so
 the two builds give bit-identical results per vehicle, and N vehicles in one batch equal N single
 runs. The observer and the controller are plug-ins (:mod:`firmware_sim.fcs.plugin`) passed in
-as compiled functions; a plain-Python plug-in is flown through the one-tick stages below.
+as the addresses of their compiled steps (:mod:`firmware_sim.sim.plugin_calls`); a plain-Python
+plug-in is flown through the one-tick stages below.
 
 Per tick k (t = k dt), for each vehicle:
  1. sensor faults f_s from the true velocities; y = x + F_s f_s + v (eq. 16);
@@ -33,6 +34,7 @@ from firmware_sim.model.dynamics import rk4_step
 from firmware_sim.model.faults import eval_faults
 from firmware_sim.model.sensors import measure
 from firmware_sim.model.wind import wind_advance, wind_disturbance
+from firmware_sim.sim.plugin_calls import call_controller, call_observer
 
 # ---- log layout (one row per logged tick) ------------------------------------------------------
 LOG_FIELDS = (
@@ -355,7 +357,9 @@ def _run_chunk_impl(
                 k, kk, i, dt, xi, ft_i, fn_i, fh_i, fhs_i, U_sat, fa_acc, fa_inp, fs, mnoise, v, y
             )
             # 2. observer (uses the inputs applied on the previous tick)
-            obs_fn(k, dt, y, up_i, om_prev[i], pn_i, obs_params, os_i, e_i, xi, fp_i, fs)
+            call_observer(
+                obs_fn, k, dt, y, up_i, om_prev[i], pn_i, obs_params, os_i, e_i, xi, fp_i, fs
+            )
             if not _finite(e_i):
                 div_k[i] = k
                 fail[i] = FAIL_ESTIMATE
@@ -365,7 +369,9 @@ def _run_chunk_impl(
             if armed[i]:
                 for j in range(4):
                     U_cmd[j] = math.nan  # a step that raises leaves it so: caught below
-                ctrl_fn(k, dt, y, e_i, rref, pn_i, om_prev[i], cp_i, cs_i, U_cmd, co)
+                call_controller(
+                    ctrl_fn, k, dt, y, e_i, rref, pn_i, om_prev[i], cp_i, cs_i, U_cmd, co
+                )
                 if not _finite(U_cmd):
                     div_k[i] = k
                     fail[i] = FAIL_COMMAND
@@ -468,7 +474,8 @@ def stage_observe(
     for i in range(x.shape[0]):
         if div_k[i] >= 0:
             continue
-        obs_fn(
+        call_observer(
+            obs_fn,
             k,
             dt,
             y[i],
@@ -520,7 +527,8 @@ def stage_control(
             r_i = i if n_ref > 1 else 0
             for j in range(4):
                 U_cmd[i, j] = math.nan
-            ctrl_fn(
+            call_controller(
+                ctrl_fn,
                 k,
                 dt,
                 y[i],

@@ -44,7 +44,7 @@ from firmware_sim.sim.kernel import (
     stage_sense,
 )
 from firmware_sim.sim.open_loop import HELD, REPLAY
-from firmware_sim.sim.plugin_calls import compiled_step
+from firmware_sim.sim.plugin_calls import kernel_step
 from firmware_sim.sim.results import SimResult
 
 CHUNK = 1000
@@ -228,8 +228,9 @@ class Simulation:
             self.ctrl_p = np.tile(spec.params(), (N, 1))
         ctl: ControllerPlugin = self.controller_plugin
         self.ctrl_s = np.zeros((N, max(ctl.state_size, 1)))
-        self._obs_fn = compiled_step(obs) if obs.jit else None
-        self._ctrl_fn = compiled_step(ctl) if ctl.jit else None
+        # what the kernel takes: the compiled steps' addresses (plugin_calls.kernel_step)
+        self._obs_fn = kernel_step(obs) if obs.jit else None
+        self._ctrl_fn = kernel_step(ctl) if ctl.jit else None
         #: why a plain-Python plug-in stopped a vehicle (vehicle -> the exception, in words)
         self.plugin_errors: dict[int, str] = {}
         self.ctrl_out = np.zeros((N, N_CTRL_OUT))
