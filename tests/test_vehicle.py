@@ -699,6 +699,33 @@ def test_cli_parser_wiring():
     assert cfg.gcs_udp == ("127.0.0.1", 14550) and cfg.bind_api == ("127.0.0.1", 14580)
 
 
+def test_a_vehicle_run_in_process_gives_the_callers_signal_handlers_back(capsys):
+    """``quadftc vehicle`` catches SIGINT and SIGTERM while it flies; run in process (a test, a
+    notebook) it gives the caller's handlers back when it returns, after a flight and after a
+    start that fails (a port another socket holds: exit 2)."""
+    from firmware_sim.vehicle.app import main
+
+    def handlers() -> dict:
+        return {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    before = handlers()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    held.bind(("127.0.0.1", 0))
+    try:
+        common = ["--speed", "max", "--no-api", "--duration", "0.05"]
+        common += ["--gcs-udp", f"127.0.0.1:{sink.getsockname()[1]}"]
+        assert main([*common, "--bind-gcs", "0"]) == 0
+        assert handlers() == before
+        assert main([*common, "--bind-gcs", str(held.getsockname()[1])]) == 2
+        assert handlers() == before
+    finally:
+        sink.close()
+        held.close()
+    assert "cannot bind" in capsys.readouterr().err
+
+
 def test_start_paused_needs_scripted():
     r = subprocess.run(
         [sys.executable, "-m", "firmware_sim", "--start-paused", "--no-api", "--bind-gcs", "0"],

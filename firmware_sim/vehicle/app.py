@@ -208,9 +208,18 @@ def run(args: Any) -> int:
     def stop(_sig: int, _frm: Any) -> None:
         veh.stop_event.set()
 
-    # before the links open: a SIGTERM while Zenoh starts still ends in veh.close()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    # before the links open: a SIGTERM while Zenoh starts still ends in veh.close(); restored on
+    # return, so that a caller in process (a test, a notebook) keeps its own Ctrl-C
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _fly(veh)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+
+def _fly(veh: SimVehicle) -> int:
+    """Open the links, print the ports, fly until stopped, print the summary."""
     try:
         node = MavNode(veh)  # UDP sockets, then the Zenoh session (this process never forks)
     except (OSError, ValueError) as e:

@@ -214,7 +214,7 @@ def run_swarm(args: Any) -> int:
         return _fly(swarm, cfg)
     finally:
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
 def _fly(swarm: Swarm, cfg: SwarmConfig) -> int:
