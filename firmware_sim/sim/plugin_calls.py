@@ -11,7 +11,8 @@ Python and calls the step's Python source. A plain-Python step (``jit=False``) i
 
 An integer is a type numba's dispatcher reads in C. A cfunc passed as a first-class function was
 typed in Python on every call, and its address fetched in Python while the arguments were
-unboxed: about a third of the real-time vehicle's kernel call, which it makes every tick.
+unboxed; the real-time vehicle, which calls the kernel every tick, used 0.87 of its CPU once
+that was gone (docs/benchmarks.md, "The real-time vehicle").
 """
 
 from __future__ import annotations
