@@ -8,7 +8,7 @@ into an empty folder outside the checkout and installed with ``pip install -e`` 
 comes from the package index), and every command of the page is run there: ``quadftc plugins``
 finds ``lqr`` through its entry point, ``quadftc run`` flies it, a campaign compares it with the
 ABSMC and ``quadftc report`` writes the report. Every command has a timeout. One environment
-serves both, since making one costs about a minute of CPU.
+serves both (a second one, for the wheel alone, cost about 25 s of CPU).
 
 The page's blocks are the files of ``examples/quadftc-lqr/`` (checked first, without installing
 anything). The runs are cut to what a test can fly with numba's JIT off (:data:`SHORTER`):
