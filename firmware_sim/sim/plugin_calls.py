@@ -39,15 +39,11 @@ _compiled: dict[tuple[Callable[..., None], bool], Any] = {}
 
 
 class CompiledStep:
-    """A plug-in step's cfunc: its ``address`` is what the kernel takes; calling it from Python
-    calls the cfunc."""
+    """A plug-in step's cfunc, kept alive here, and its ``address``, which the kernel takes."""
 
     def __init__(self, fn: Any) -> None:
         self.cfunc = fn  # kept alive: the kernel holds only its address
         self.address: int = fn.address
-
-    def __call__(self, *args: Any) -> Any:
-        return self.cfunc(*args)
 
 
 def kernel_step(plugin: ControllerPlugin | ObserverPlugin) -> Any:
@@ -106,7 +102,7 @@ def _numba_reason(e: Exception) -> str:
 
 
 # ---- the kernel's calls --------------------------------------------------------------------
-def _call_at(signature: Any, context: Any, address: Any, args: tuple[Any, ...]) -> Any:
+def _call_at(signature: Any, address: Any, args: tuple[Any, ...]) -> Any:
     """The typing of an intrinsic ``call(address, *args)`` that calls the machine code at
     ``address`` as a cfunc of ``signature`` (void). The arguments must have the signature's
     types (a scalar is converted); anything else is a typing error, at compile time."""
@@ -149,7 +145,7 @@ def _observer_at(
     fs_true: Any,
 ) -> Any:
     args = (k, dt, y, u_prev, om_prev, P_nom, params, state, est, x_true, fa_prev, fs_true)
-    return _call_at(OBSERVER_SIGNATURE, context, address, args)
+    return _call_at(OBSERVER_SIGNATURE, address, args)
 
 
 @intrinsic
@@ -169,7 +165,7 @@ def _controller_at(
     out: Any,
 ) -> Any:
     args = (k, dt, y, est, ref, P_nom, om_prev, params, state, U, out)
-    return _call_at(CONTROLLER_SIGNATURE, context, address, args)
+    return _call_at(CONTROLLER_SIGNATURE, address, args)
 
 
 def call_observer(
